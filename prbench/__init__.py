@@ -1,0 +1,41 @@
+"""prbench: a benchmark suite for LiDAR point-cloud place recognition.
+
+The public API is small and imports lazily (``import prbench`` does not import torch)::
+
+    import prbench
+    model = prbench.build_model("soe", profile="paper")          # (B, N, 3) -> (B, 256)
+    loss = prbench.build_loss("hphn_quadruplet", margin=0.5)
+    result = prbench.average_recall(database, queries, query_sets)
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "build_model": "prbench.models",
+    "build_loss": "prbench.losses",
+    "average_recall": "prbench.evaluate",
+    "load_card": "prbench.cards",
+    "METHODS": "prbench.registry",
+    "BLOCKS": "prbench.registry",
+    "LOSSES": "prbench.registry",
+    "MINERS": "prbench.registry",
+    "DATASETS": "prbench.registry",
+    "TABLES": "prbench.registry",
+}
+
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'prbench' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

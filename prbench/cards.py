@@ -1,0 +1,284 @@
+"""YAML cards: load, ``base:`` inheritance, profiles, ``--set a.b=v`` overrides.
+
+A card is a YAML mapping. ``base: other.yaml`` (a path relative to the card's own folder, or a
+list of them, applied in order) inherits every key of the base; the card's own keys win, mappings
+merge recursively, everything else is replaced. ``name`` (default: the file stem) and ``aliases``
+are never inherited.
+
+A card kind may keep profiles in ``_profiles.yaml`` beside its cards: a mapping from a profile name
+(``paper``, ``cpu``, ``smoke``) to overrides applied to every card of that kind, and a card may add
+its own under ``profiles: {<profile>: {...}}``. Resolution order: base(s) → card → kind-wide
+profile → card's profile → ``--set``. Overrides refuse unknown keys and wrong types, so a typo in
+``--set train.epoch=3`` fails at once with the valid keys.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from .errors import CardError, UnknownNameError
+
+__all__ = [
+    "Card", "load_yaml", "load_card_file", "load_card", "read_card_header", "deep_merge",
+    "apply_overrides", "parse_override", "profile_names", "get_path",
+]
+
+NOT_INHERITED = ("name", "aliases")
+
+
+def load_yaml(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CardError(f"card file not found: {path}") from None
+    except OSError as e:
+        raise CardError(f"cannot read card {path}: {e.strerror or e}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise CardError(f"{path}{where} is not valid YAML: {getattr(e, 'problem', e)}") from None
+
+
+def deep_merge(base: Mapping, over: Mapping) -> dict:
+    """``over`` on top of ``base``: mappings merge recursively, other values replace."""
+    out = copy.deepcopy(dict(base))
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_card_file(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict:
+    """Load one card with its ``base:`` chain resolved (cycles are an error naming the chain)."""
+    path = Path(path).resolve()
+    if path in _chain:
+        cycle = " -> ".join(p.name for p in (*_chain, path))
+        raise CardError(f"base: cycle in cards: {cycle}", hint=f"remove one of the base: links ({path})")
+    data = load_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise CardError(f"{path} must hold a YAML mapping (key: value), not {type(data).__name__}")
+    bases = data.pop("base", None)
+    if bases is None:
+        return data
+    if isinstance(bases, str):
+        bases = [bases]
+    if not isinstance(bases, list) or not all(isinstance(b, str) for b in bases):
+        raise CardError(f"{path}: base: must be a file name or a list of file names, not {bases!r}")
+    merged: dict = {}
+    for b in bases:
+        bpath = (path.parent / b)
+        if not bpath.suffix:
+            bpath = bpath.with_suffix(".yaml")
+        if not bpath.is_file():
+            raise CardError(f"{path}: base card {b!r} not found (looked for {bpath})",
+                            hint="base: paths are relative to the card's own folder")
+        inherited = load_card_file(bpath, (*_chain, path))
+        for k in NOT_INHERITED:
+            inherited.pop(k, None)
+        merged = deep_merge(merged, inherited)
+    return deep_merge(merged, data)
+
+
+def read_card_header(path: Path) -> tuple[str, list[str], dict]:
+    """Name, aliases and listing metadata of a card, from the file itself (no base resolution)."""
+    data = load_yaml(path) or {}
+    if not isinstance(data, dict):
+        raise CardError(f"{path} must hold a YAML mapping, not {type(data).__name__}")
+    name = str(data.get("name") or path.stem)
+    aliases = data.get("aliases") or []
+    if isinstance(aliases, str):
+        aliases = [aliases]
+    meta = {k: data[k] for k in ("title", "summary", "source") if k in data}
+    return name, [str(a) for a in aliases], meta
+
+
+# -- overrides ------------------------------------------------------------------------------------
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``'train.lr=1e-4'`` -> (['train', 'lr'], 0.0001). The value is read as YAML."""
+    if "=" not in text:
+        raise CardError(f"--set {text!r} is not of the form key.path=value",
+                        hint="for example --set train.epochs=2 or --set loss.margin=0.6")
+    key, raw = text.split("=", 1)
+    parts = [p for p in key.strip().split(".")]
+    if not key.strip() or any(not p for p in parts):
+        raise CardError(f"--set {text!r}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return parts, value
+
+
+def _type_name(v: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "a list", dict: "a mapping"}.get(type(v), type(v).__name__)
+
+
+def _coerce(where: str, old: Any, new: Any) -> Any:
+    """``new`` checked (and, for numbers, converted) against the type of ``old``."""
+    if old is None or new is None:
+        return new
+    if isinstance(old, bool):
+        if isinstance(new, bool):
+            return new
+    elif isinstance(old, (int, float)):
+        if isinstance(new, str):  # YAML 1.1 reads '1e-5' as a string
+            try:
+                new = float(new) if isinstance(old, float) else int(new)
+            except ValueError:
+                pass
+        if isinstance(new, (int, float)) and not isinstance(new, bool):
+            if isinstance(old, int) and isinstance(new, float):
+                if not new.is_integer():
+                    raise CardError(f"{where} must be an integer, got {new!r}")
+                return int(new)
+            return float(new) if isinstance(old, float) else new
+    elif isinstance(old, str):
+        if isinstance(new, (str, int, float)) and not isinstance(new, bool):
+            return str(new)
+    elif isinstance(old, list):
+        if isinstance(new, list):
+            return new
+    elif isinstance(old, dict):
+        if isinstance(new, dict):
+            out = dict(old)
+            for k, v in new.items():
+                if k not in old:
+                    raise UnknownNameError("key", f"{where}.{k}", [f"{where}.{o}" for o in old])
+                out[k] = _coerce(f"{where}.{k}", old[k], v)
+            return out
+    else:
+        return new
+    raise CardError(f"{where} must be {_type_name(old)} (it is {old!r} in the card), got {new!r}")
+
+
+def apply_overrides(data: dict, overrides: Iterable[str | tuple[list[str], Any]],
+                    what: str = "card") -> dict:
+    """Apply ``--set`` overrides to a resolved card; unknown keys and wrong types are errors."""
+    out = copy.deepcopy(data)
+    for ov in overrides:
+        parts, value = parse_override(ov) if isinstance(ov, str) else ov
+        node: Any = out
+        for i, key in enumerate(parts):
+            where = ".".join(parts[: i + 1])
+            if not isinstance(node, dict):
+                raise CardError(f"--set {'.'.join(parts)}: {'.'.join(parts[:i])} in the {what} is "
+                                f"{node!r}, not a mapping, so it has no key {key!r}")
+            if key not in node:
+                prefix = ".".join(parts[:i])
+                choices = [f"{prefix}.{k}" if prefix else k for k in node]
+                raise UnknownNameError("key", where, choices, where=f"in the {what}",
+                                       hint="`prbench card KIND NAME` prints every key of a card")
+            if i == len(parts) - 1:
+                node[key] = _coerce(where, node[key], value)
+            else:
+                node = node[key]
+    return out
+
+
+def get_path(data: Mapping, dotted: str, default: Any = None) -> Any:
+    node: Any = data
+    for key in dotted.split("."):
+        if not isinstance(node, Mapping) or key not in node:
+            return default
+        node = node[key]
+    return node
+
+
+# -- resolved cards -------------------------------------------------------------------------------
+
+@dataclass
+class Card:
+    """A resolved card: its registry kind, canonical name, file and data."""
+
+    kind: str
+    name: str
+    path: Path
+    data: dict
+    profile: str | None = None
+    overrides: list[str] = field(default_factory=list)
+
+    def __getitem__(self, key: str) -> Any:
+        return self.data[key]
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return get_path(self.data, key, default)
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.data
+
+
+def _profiles_file(path: Path) -> Path:
+    return path.parent / "_profiles.yaml"
+
+
+def profile_names(kind: str = "methods") -> list[str]:
+    """Profiles defined for a card kind (from the first ``_profiles.yaml`` found)."""
+    from .paths import card_dirs
+
+    for folder in card_dirs(kind):
+        f = folder / "_profiles.yaml"
+        if f.is_file():
+            data = load_yaml(f) or {}
+            return list(data)
+    return []
+
+
+def load_card(kind: str, name: str, *, profile: str | None = None,
+              overrides: Iterable[str] = ()) -> Card:
+    """Resolve a card by registry name: base chain, profile, then ``--set`` overrides."""
+    from .registry import CardRef, get_registry
+
+    reg = get_registry(kind)
+    entry = reg.entry(name)
+    ref = entry.obj
+    if not isinstance(ref, CardRef):
+        raise CardError(f"{reg.kind} {entry.name!r} is not a card (it comes from {entry.source})")
+    data = {"name": entry.name, "aliases": list(entry.aliases), **load_card_file(ref.path)}
+    data["name"], data["aliases"] = entry.name, list(entry.aliases)
+    own_profiles = data.pop("profiles", None) or {}
+    if profile is not None:
+        pfile = _profiles_file(ref.path)
+        kind_profiles = (load_yaml(pfile) or {}) if pfile.is_file() else {}
+        valid = list(kind_profiles) or list(own_profiles)
+        if profile not in valid:
+            raise UnknownNameError("profile", profile, valid)
+        for layer, src in ((kind_profiles.get(profile), pfile), (own_profiles.get(profile), ref.path)):
+            if layer:
+                if not isinstance(layer, dict):
+                    raise CardError(f"{src}: profile {profile!r} must be a mapping")
+                data = _apply_layer(data, layer, f"profile {profile!r} in {src}")
+    data = apply_overrides(data, list(overrides), what=f"{reg.kind} card {entry.name!r}")
+    return Card(reg.kind, entry.name, ref.path, data, profile, list(overrides))
+
+
+def _apply_layer(data: dict, layer: Mapping, what: str) -> dict:
+    """A profile layer: like overrides (known keys only), but mappings merge recursively."""
+    out = copy.deepcopy(data)
+
+    def walk(node: dict, over: Mapping, prefix: str) -> None:
+        for k, v in over.items():
+            where = f"{prefix}.{k}" if prefix else k
+            if k not in node:
+                raise UnknownNameError("key", where, [f"{prefix}.{n}" if prefix else n for n in node],
+                                       where=f"set by {what}")
+            if isinstance(v, Mapping) and isinstance(node[k], dict):
+                walk(node[k], v, where)
+            else:
+                node[k] = _coerce(where, node[k], v)
+
+    walk(out, layer, "")
+    return out

@@ -1,0 +1,146 @@
+"""The ``prbench`` command.
+
+One command with subcommands; each lives in ``prbench/commands/<module>.py`` and provides
+``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``. Command modules import
+heavy libraries (torch, sklearn) inside ``run`` so that ``prbench --help`` stays instant.
+
+Every user-facing failure is a :class:`~prbench.errors.PrbenchError`: printed without a traceback
+(``-v`` adds it), exit status 2. Ctrl-C exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from typing import Sequence
+
+from . import __version__
+from .errors import PrbenchError, UnknownNameError
+
+#: subcommand -> module under prbench.commands, in the order ``--help`` lists them
+COMMANDS: dict[str, str] = {
+    "list": "listing",
+    "card": "card",
+    "synth": "synth",
+    "prepare": "prepare",
+    "eval": "evaluate",
+    "train": "train",
+    "run": "run",
+    "runs": "runs",
+    "tables": "tables",
+    "regress": "regress",
+}
+
+log = logging.getLogger("prbench")
+
+
+def _available_commands() -> dict[str, object]:
+    mods = {}
+    for name, module in COMMANDS.items():
+        try:
+            mods[name] = importlib.import_module(f"prbench.commands.{module}")
+        except ModuleNotFoundError as e:
+            if e.name != f"prbench.commands.{module}":
+                raise
+    return mods
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but an unknown subcommand gets prbench's close-match message."""
+
+    def error(self, message: str):  # noqa: D401
+        self.print_usage(sys.stderr)
+        self.exit(2, f"prbench: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="prbench",
+        description="Benchmark suite for LiDAR point-cloud place recognition "
+                    "(PointNetVLAD, PCAN, PN++VLAD, SOE-Net) on the PointNetVLAD benchmark.",
+    )
+    parser.add_argument("--version", action="version", version=f"prbench {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    g = common.add_argument_group("general options")
+    g.add_argument("-v", "--verbose", action="count", default=0, help="more output (-vv: debug)")
+    g.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors, no progress bars")
+    g.add_argument("--cards", action="append", default=[], metavar="DIR",
+                   help="extra card folder (laid out like a checkout: methods/, datasets/, results/specs/)")
+    g.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import a plugin module for this command (it registers methods, losses, ...)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, mod in _available_commands().items():
+        p = sub.add_parser(name, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP),
+                           parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def _subparser(parser: argparse.ArgumentParser, command: str | None):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
+            return action.choices[command]
+    return None
+
+
+def setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s" if verbose < 2 else
+                                           "%(asctime)s %(name)s %(levelname)s: %(message)s"))
+    root = logging.getLogger("prbench")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+    if quiet:
+        os.environ.setdefault("PRBENCH_NO_PROGRESS", "1")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    # an unknown subcommand: say what the valid ones are and the closest one
+    first = next((a for a in argv if not a.startswith("-")), None)
+    if first is not None and first not in COMMANDS and not any(a in ("-h", "--help", "--version") for a in argv[:1]):
+        err = UnknownNameError("command", first, _available_commands())
+        print(f"prbench: error: {err}", file=sys.stderr)
+        return 2
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        sub = _subparser(parser, getattr(args, "command", None))
+        options = sorted({o for a in sub._actions for o in a.option_strings}) if sub else []
+        bad = extras[0]
+        err = UnknownNameError("option", bad, options, where=f"for 'prbench {args.command}'" if sub else None,
+                               hint=f"prbench {args.command or ''} --help lists the options".replace("  ", " "))
+        print(f"prbench: error: {err}", file=sys.stderr)
+        return 2
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 0
+    setup_logging(args.verbose, args.quiet)
+    try:
+        from .paths import add_card_root
+        from .plugins import import_plugin_modules
+
+        for d in args.cards:
+            add_card_root(d)
+        import_plugin_modules(args.plugin)
+        return int(args._run(args) or 0)
+    except PrbenchError as e:
+        if args.verbose:
+            log.exception("traceback:")
+        print(f"prbench: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("prbench: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `prbench list | head`
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

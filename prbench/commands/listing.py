@@ -1,0 +1,109 @@
+"""``prbench list KIND [PATTERN ...]``: what is registered, with aliases and where it comes from."""
+
+from __future__ import annotations
+
+import argparse
+
+from tabulate import tabulate
+
+from ..errors import UnknownNameError
+
+HELP = "list registered methods, losses, datasets, tables, blocks, miners or profiles"
+DESCRIPTION = """List what prbench knows, with aliases and where each name comes from.
+
+examples:
+  prbench list datasets
+  prbench list methods 'pn_vlad*'
+  prbench list losses
+"""
+
+KINDS = ["methods", "losses", "datasets", "tables", "blocks", "miners", "profiles"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("kind", help=f"one of: {', '.join(KINDS)}")
+    p.add_argument("patterns", nargs="*", metavar="PATTERN", help="glob filters on names, e.g. 'pn_vlad*'")
+
+
+def _kind(name: str) -> str:
+    n = name.strip().lower()
+    if n in KINDS:
+        return n
+    if n + "s" in KINDS:
+        return n + "s"
+    raise UnknownNameError("kind to list", name, KINDS)
+
+
+def _rows_datasets(entries):
+    from ..cards import load_card
+
+    rows = []
+    for e in entries:
+        card = load_card("datasets", e.name).data
+        role = "test only" if not card.get("runs", {}).get("train") else "train + test"
+        rows.append([e.name, ", ".join(e.aliases) or "-", card.get("title", ""), card.get("source", ""),
+                     card.get("twin") or card.get("twin_of") or "-", role, e.source])
+    return ["name", "aliases", "title", "data", "twin", "role", "from"], rows
+
+
+def _rows_methods(entries):
+    from ..cards import load_card
+    from ..models import count_parameters
+
+    rows = []
+    for e in entries:
+        card = load_card("methods", e.name).data
+        loss = card.get("loss", {}).get("name", "-") if isinstance(card.get("loss"), dict) else card.get("loss", "-")
+        params = count_parameters(e.name, profile="paper")
+        rows.append([e.name, ", ".join(e.aliases) or "-", card.get("title", ""), f"{params / 1e6:.2f} M",
+                     loss, e.source])
+    return ["name", "aliases", "title", "parameters (paper)", "default loss", "from"], rows
+
+
+def _rows_tables(entries):
+    from ..cards import load_card
+
+    rows = []
+    for e in entries:
+        card = load_card("tables", e.name).data
+        rows.append([e.name, ", ".join(e.aliases) or "-", card.get("title", ""), e.source])
+    return ["name", "aliases", "title", "from"], rows
+
+
+def _rows_code(entries):
+    rows = []
+    for e in entries:
+        doc = (getattr(e.obj, "__doc__", None) or "").strip().splitlines()
+        rows.append([e.name, ", ".join(e.aliases) or "-", doc[0] if doc else "", e.source])
+    return ["name", "aliases", "summary", "from"], rows
+
+
+def run(args: argparse.Namespace) -> int:
+    kind = _kind(args.kind)
+    if kind == "profiles":
+        from ..cards import load_yaml
+        from ..paths import card_dirs
+
+        for folder in card_dirs("methods"):
+            f = folder / "_profiles.yaml"
+            if f.is_file():
+                data = load_yaml(f) or {}
+                rows = [[k, (v or {}).get("summary", "") if isinstance(v, dict) else ""] for k, v in data.items()]
+                print(tabulate(rows, headers=["profile", "summary"]))
+                return 0
+        print("no profiles defined")
+        return 0
+    from ..registry import get_registry
+
+    reg = get_registry(kind)
+    pats = args.patterns or None
+    entries = reg.entries(pats)
+    if pats and not entries:
+        # a pattern without wildcards that matches nothing is most likely a typo
+        for p in pats:
+            if not any(c in p for c in "*?["):
+                reg.canonical(p)
+    rows_fn = {"datasets": _rows_datasets, "methods": _rows_methods, "tables": _rows_tables}.get(kind, _rows_code)
+    headers, rows = rows_fn(entries)
+    print(tabulate(rows, headers=headers))
+    return 0

@@ -1,0 +1,281 @@
+"""Named registries: methods, blocks, losses, miners, datasets, tables.
+
+One :class:`Registry` per kind. ``register`` works as a decorator and as a call, takes aliases,
+and refuses a duplicate name, saying where the first one came from (the mmengine pattern). Names
+are matched case-insensitively with ``-`` and ``_`` treated alike, so ``SOE-Net``, ``soe_net`` and
+``soe-net`` are one name. Built-ins register lazily on first lookup, so ``import prbench`` and
+``prbench --help`` stay light (no torch import). An unknown name raises
+:class:`~prbench.errors.UnknownNameError` with the valid choices and a close match.
+
+Code kinds (blocks, losses, miners) register Python objects; card kinds (methods, datasets, tables)
+register :class:`CardRef` entries, one per YAML file found in the card folders.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import importlib
+import inspect
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+from .errors import PrbenchError, UnknownNameError
+
+__all__ = [
+    "Registry", "Entry", "CardRef", "RegistryError",
+    "METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES", "REGISTRIES", "get_registry",
+    "natural_key",
+]
+
+
+class RegistryError(PrbenchError):
+    """A registration that cannot be accepted (duplicate name or alias)."""
+
+
+def normalise(name: str) -> str:
+    return str(name).strip().lower().replace("-", "_")
+
+
+def natural_key(s: str) -> list:
+    """Sort key that orders 'run2' before 'run10'."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+
+
+@dataclass(frozen=True)
+class CardRef:
+    """A card registered by file: the registry holds the path, :mod:`prbench.cards` loads it."""
+
+    path: Path
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+
+@dataclass
+class Entry:
+    name: str
+    obj: Any
+    aliases: tuple[str, ...] = ()
+    source: str = "built-in"
+    meta: dict = field(default_factory=dict)
+
+
+def _describe_origin(obj: Any) -> str:
+    if isinstance(obj, CardRef):
+        return str(obj.path)
+    mod = getattr(obj, "__module__", None)
+    qual = getattr(obj, "__qualname__", None)
+    if mod and qual:
+        return f"{mod}.{qual}"
+    return repr(obj)
+
+
+class Registry:
+    """A named collection of objects of one kind."""
+
+    def __init__(self, kind: str, *, builtins: Iterable[str] | Callable[["Registry"], None] = (),
+                 hint: str | None = None):
+        self.kind = kind
+        self._builtins = builtins
+        self._entries: dict[str, Entry] = {}
+        self._keys: dict[str, str] = {}  # normalised name or alias -> canonical name
+        self._loading = False
+        self._loaded = False
+        self.hint = hint or (f"add your own {kind} with a plugin (docs/plugins.md)")
+
+    # -- registration -------------------------------------------------------------------------
+    def register(self, name: str | Any = None, obj: Any = None, *, aliases: Iterable[str] = (),
+                 source: str | None = None, meta: dict | None = None) -> Any:
+        """Register ``obj`` under ``name`` (default: its ``__name__``); usable as a decorator::
+
+            @LOSSES.register("hphn_quadruplet", aliases=["hphn"])
+            class HPHNQuadrupletLoss: ...
+        """
+        if name is not None and not isinstance(name, str) and obj is None:
+            # used as a bare decorator: @REG.register
+            return self.register(None, name, aliases=aliases, source=source, meta=meta)
+        if obj is None:
+            def decorator(o: Any) -> Any:
+                self.register(name, o, aliases=aliases, source=source, meta=meta)
+                return o
+            return decorator
+        canonical = str(name) if name is not None else getattr(obj, "__name__", None)
+        if not canonical:
+            raise RegistryError(f"cannot register {obj!r} in {self.kind}: no name given")
+        aliases = tuple(a for a in aliases if normalise(a) != normalise(canonical))
+        for key in (canonical, *aliases):
+            k = normalise(key)
+            if k in self._keys:
+                first = self._entries[self._keys[k]]
+                raise RegistryError(
+                    f"{self.kind} {key!r} is already registered as {first.name!r} "
+                    f"(from {first.source}: {_describe_origin(first.obj)}); "
+                    f"refusing {_describe_origin(obj)}",
+                    hint="choose another name, or remove the duplicate")
+        if source is None:
+            source = "built-in" if self._loading else _caller_module()
+        entry = Entry(canonical, obj, aliases, source, dict(meta or {}))
+        self._entries[canonical] = entry
+        for key in (canonical, *aliases):
+            self._keys[normalise(key)] = canonical
+        return obj
+
+    def unregister(self, name: str) -> None:
+        entry = self.entry(name)
+        del self._entries[entry.name]
+        for k in [k for k, v in self._keys.items() if v == entry.name]:
+            del self._keys[k]
+
+    # -- lazy built-ins ----------------------------------------------------------------------
+    def _ensure_loaded(self) -> None:
+        if self._loaded or self._loading:
+            return
+        self._loading = True
+        try:
+            if callable(self._builtins):
+                self._builtins(self)
+            else:
+                for module in self._builtins:
+                    importlib.import_module(module)
+        finally:
+            self._loading = False
+        self._loaded = True
+        from . import plugins  # noqa: WPS433  (late import: plugins import registries)
+        plugins.load_plugins(self)
+
+    # -- lookup -------------------------------------------------------------------------------
+    def canonical(self, name: str) -> str:
+        """The registered name for ``name`` or one of its aliases."""
+        self._ensure_loaded()
+        key = normalise(name)
+        if key in self._keys:
+            return self._keys[key]
+        raise UnknownNameError(self.kind, name, self._entries.keys(), hint=self.hint)
+
+    def entry(self, name: str) -> Entry:
+        return self._entries[self.canonical(name)]
+
+    def get(self, name: str) -> Any:
+        return self.entry(name).obj
+
+    def __contains__(self, name: object) -> bool:
+        self._ensure_loaded()
+        return isinstance(name, str) and normalise(name) in self._keys
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names())
+
+    def __len__(self) -> int:
+        self._ensure_loaded()
+        return len(self._entries)
+
+    def names(self, pattern: str | Iterable[str] | None = None) -> list[str]:
+        """Registered names matching the glob ``pattern`` (or any of several), naturally sorted.
+
+        Aliases match too, and select their canonical name.
+        """
+        self._ensure_loaded()
+        if pattern is None:
+            found = set(self._entries)
+        else:
+            pats = [pattern] if isinstance(pattern, str) else list(pattern)
+            found = set()
+            for p in pats:
+                pn = normalise(p)
+                found.update(v for k, v in self._keys.items() if fnmatch.fnmatchcase(k, pn))
+        return sorted(found, key=natural_key)
+
+    def entries(self, pattern: str | Iterable[str] | None = None) -> list[Entry]:
+        return [self._entries[n] for n in self.names(pattern)]
+
+    def resolve_list(self, names: str | Iterable[str]) -> list[str]:
+        """Canonical names for a comma-separated string or a list; every name checked first."""
+        if isinstance(names, str):
+            names = [n for n in names.split(",") if n.strip()]
+        out: list[str] = []
+        for n in names:
+            c = self.canonical(n.strip())
+            if c not in out:
+                out.append(c)
+        return out
+
+    # -- building -----------------------------------------------------------------------------
+    def build(self, cfg: Any, **kwargs: Any) -> Any:
+        """Build from a name, a ``{"name": ..., **params}`` mapping, or a class/callable.
+
+        ``None`` values are dropped first, so an unset option never clobbers a default.
+        """
+        if isinstance(cfg, dict):
+            params = dict(cfg)
+            if "name" not in params:
+                raise PrbenchError(f"cannot build a {self.kind} from {cfg!r}: it has no 'name'")
+            target: Any = params.pop("name")
+            params.update(kwargs)
+        else:
+            target, params = cfg, dict(kwargs)
+        params = {k: v for k, v in params.items() if v is not None}
+        if isinstance(target, str):
+            target = self.get(target)
+        if not callable(target):
+            raise PrbenchError(f"{self.kind} {cfg!r} is not callable and cannot be built")
+        return target(**params)
+
+    def __repr__(self) -> str:
+        return f"Registry({self.kind!r}, {len(self._entries)} entries)"
+
+
+def _caller_module() -> str:
+    for frame in inspect.stack()[2:6]:
+        mod = frame.frame.f_globals.get("__name__", "")
+        if mod and not mod.startswith("prbench.registry"):
+            return mod
+    return "unknown"
+
+
+def _card_loader(kind: str) -> Callable[[Registry], None]:
+    """Register every ``*.yaml`` card of ``kind`` (files starting with ``_`` are bases)."""
+
+    def load(reg: Registry) -> None:
+        from .cards import read_card_header
+        from .paths import card_dirs
+
+        for folder in card_dirs(kind):
+            for path in sorted(folder.glob("*.yaml")):
+                if path.name.startswith("_"):
+                    continue
+                name, aliases, meta = read_card_header(path)
+                if name in reg:  # an earlier card root (--cards, PRBENCH_CARDS) wins
+                    continue
+                reg.register(name, CardRef(path), aliases=[a for a in aliases if a not in reg],
+                             source=str(folder), meta=meta)
+
+    return load
+
+
+METHODS = Registry("method", builtins=_card_loader("methods"),
+                   hint="add a method with a card in methods/ (or a plugin, docs/plugins.md)")
+DATASETS = Registry("dataset", builtins=_card_loader("datasets"),
+                    hint="add a dataset with a card in datasets/ (or a plugin, docs/plugins.md)")
+TABLES = Registry("table", builtins=_card_loader("tables"),
+                  hint="add a table with a spec in results/specs/ (or a plugin, docs/plugins.md)")
+BLOCKS = Registry("block", builtins=["prbench.nn"])
+LOSSES = Registry("loss", builtins=["prbench.losses"])
+MINERS = Registry("miner", builtins=["prbench.mining"])
+
+REGISTRIES: dict[str, Registry] = {
+    "methods": METHODS,
+    "blocks": BLOCKS,
+    "losses": LOSSES,
+    "miners": MINERS,
+    "datasets": DATASETS,
+    "tables": TABLES,
+}
+
+
+def get_registry(kind: str) -> Registry:
+    key = kind if kind in REGISTRIES else kind + "s"
+    if key not in REGISTRIES:
+        raise UnknownNameError("registry", kind, REGISTRIES)
+    return REGISTRIES[key]

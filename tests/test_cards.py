@@ -1,0 +1,94 @@
+"""Cards: base: inheritance relative to the card file, cycles, profiles, --set overrides."""
+
+import pytest
+import yaml
+
+from prbench.cards import apply_overrides, load_card, load_card_file, parse_override
+from prbench.errors import CardError, UnknownNameError
+
+
+def write(path, data):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
+    return path
+
+
+def test_base_is_relative_to_the_card_and_merges_deeply(tmp_path):
+    write(tmp_path / "common" / "_base.yaml", {"name": "base", "aliases": ["b"],
+                                                "model": {"k": 64, "d": 256}, "epochs": 20})
+    card = write(tmp_path / "cards" / "m.yaml", {"base": "../common/_base.yaml", "model": {"d": 128}})
+    data = load_card_file(card)
+    assert data == {"model": {"k": 64, "d": 128}, "epochs": 20}  # name/aliases not inherited
+
+
+def test_base_list_applies_in_order(tmp_path):
+    write(tmp_path / "a.yaml", {"x": 1, "y": 1})
+    write(tmp_path / "b.yaml", {"y": 2})
+    card = write(tmp_path / "c.yaml", {"base": ["a.yaml", "b"], "z": 3})
+    assert load_card_file(card) == {"x": 1, "y": 2, "z": 3}
+
+
+def test_base_cycle_is_an_error_naming_the_chain(tmp_path):
+    write(tmp_path / "a.yaml", {"base": "b.yaml"})
+    write(tmp_path / "b.yaml", {"base": "a.yaml"})
+    with pytest.raises(CardError, match=r"cycle.*a\.yaml -> b\.yaml -> a\.yaml"):
+        load_card_file(tmp_path / "a.yaml")
+
+
+def test_missing_base_and_bad_yaml(tmp_path):
+    write(tmp_path / "a.yaml", {"base": "nope.yaml"})
+    with pytest.raises(CardError, match="base card 'nope.yaml' not found"):
+        load_card_file(tmp_path / "a.yaml")
+    write(tmp_path / "bad.yaml", "model: [1, 2\n")
+    with pytest.raises(CardError, match=r"bad\.yaml.*not valid YAML"):
+        load_card_file(tmp_path / "bad.yaml")
+
+
+@pytest.mark.parametrize("text,parts,value", [
+    ("train.lr=1e-4", ["train", "lr"], "1e-4"),  # YAML 1.1: a string until coerced against a float
+    ("train.epochs=3", ["train", "epochs"], 3),
+    ("model.attention=null", ["model", "attention"], None),
+    ("loss.positive=closest", ["loss", "positive"], "closest"),
+    ("model.radii=[0.1, 0.2]", ["model", "radii"], [0.1, 0.2]),
+])
+def test_parse_override(text, parts, value):
+    assert parse_override(text) == (parts, value)
+
+
+def test_overrides_coerce_and_refuse():
+    card = {"train": {"lr": 5e-5, "epochs": 20, "rotation": True, "name": "x"}, "model": {"radii": [0.1]}}
+    out = apply_overrides(card, ["train.lr=1e-4", "train.epochs=3.0", "model.radii=[0.2, 0.3]"])
+    assert out["train"]["lr"] == pytest.approx(1e-4) and isinstance(out["train"]["lr"], float)
+    assert out["train"]["epochs"] == 3 and isinstance(out["train"]["epochs"], int)
+    assert card["train"]["lr"] == 5e-5  # the input is not modified
+    with pytest.raises(UnknownNameError, match=r"'train\.epoch'.*did you mean 'train\.epochs'"):
+        apply_overrides(card, ["train.epoch=3"])
+    with pytest.raises(CardError, match="train.epochs must be an integer"):
+        apply_overrides(card, ["train.epochs=2.5"])
+    with pytest.raises(CardError, match="train.rotation must be a boolean"):
+        apply_overrides(card, ["train.rotation=3"])
+    with pytest.raises(CardError, match="train.lr must be a number"):
+        apply_overrides(card, ["train.lr=fast"])
+    with pytest.raises(CardError, match="not of the form"):
+        apply_overrides(card, ["train.lr"])
+    with pytest.raises(CardError, match="not a mapping"):
+        apply_overrides(card, ["train.lr.x=1"])
+
+
+def test_profiles_and_overrides_on_a_registered_card(tmp_path, monkeypatch):
+    root = tmp_path / "cards"
+    write(root / "methods" / "_profiles.yaml", {"paper": {}, "cpu": {"train": {"epochs": 2}}})
+    write(root / "methods" / "toy.yaml", {"name": "toy", "aliases": ["toy-net"],
+                                          "train": {"epochs": 20, "lr": 5e-5},
+                                          "profiles": {"cpu": {"train": {"lr": 1e-3}}}})
+    import prbench.registry as R
+
+    monkeypatch.setenv("PRBENCH_CARDS", str(root))
+    fresh = R.Registry("method", builtins=R._card_loader("methods"))
+    monkeypatch.setitem(R.REGISTRIES, "methods", fresh)
+    assert load_card("methods", "toy-net").data["train"] == {"epochs": 20, "lr": 5e-5}
+    c = load_card("methods", "toy", profile="cpu", overrides=["train.epochs=1"])
+    assert c.data["train"] == {"epochs": 1, "lr": 1e-3}
+    assert "profiles" not in c.data
+    with pytest.raises(UnknownNameError, match="unknown profile 'cpuu'"):
+        load_card("methods", "toy", profile="cpuu")

@@ -1,0 +1,108 @@
+"""Registries: decorator and call registration, aliases, duplicates, globbing, errors."""
+
+import subprocess
+import sys
+
+import pytest
+
+from prbench.errors import UnknownNameError
+from prbench.registry import DATASETS, Registry, RegistryError
+
+
+def make():
+    return Registry("widget", builtins=())
+
+
+def test_register_as_decorator_and_call_with_aliases():
+    reg = make()
+
+    @reg.register("hphn_quadruplet", aliases=["hphn", "HPHN-Quadruplet-Loss"])
+    def hphn():
+        return "h"
+
+    reg.register("triplet", lambda: "t")
+
+    @reg.register
+    def lazy_triplet():
+        return "lt"
+
+    assert reg.get("HPHN") is hphn
+    assert reg.get("hphn-quadruplet") is hphn  # '-' and '_' are one
+    assert reg.canonical("hphn_quadruplet_loss") == "hphn_quadruplet"
+    assert reg.get("triplet")() == "t"
+    assert reg.get("lazy-triplet")() == "lt"
+    assert "Triplet" in reg and "quadruplet" not in reg
+
+
+def test_duplicate_refused_naming_the_first():
+    reg = make()
+    reg.register("soe", object(), aliases=["soe-net"])
+    with pytest.raises(RegistryError, match="already registered as 'soe'"):
+        reg.register("soe_net", object())
+    with pytest.raises(RegistryError, match="already registered"):
+        reg.register("other", object(), aliases=["SOE"])
+
+
+def test_glob_listing_is_natural_sorted():
+    reg = make()
+    for n in ["run10", "run2", "pn_vlad_soe", "pn_vlad", "pn_vlad_s", "soe"]:
+        reg.register(n, object())
+    assert reg.names() == ["pn_vlad", "pn_vlad_s", "pn_vlad_soe", "run2", "run10", "soe"]
+    assert reg.names("pn_vlad*") == ["pn_vlad", "pn_vlad_s", "pn_vlad_soe"]
+    assert reg.names(["run*", "soe"]) == ["run2", "run10", "soe"]
+
+
+def test_unknown_name_lists_choices_and_close_match():
+    reg = make()
+    for n in ["pcan", "soe", "pn_vlad"]:
+        reg.register(n, object())
+    with pytest.raises(UnknownNameError) as e:
+        reg.get("pacn")
+    msg = str(e.value)
+    assert "unknown widget 'pacn'" in msg and "did you mean 'pcan'" in msg
+    assert "valid choices: pcan, pn_vlad, soe" in msg
+    with pytest.raises(KeyError):  # also a KeyError for Python callers
+        reg.get("nope")
+
+
+def test_resolve_list_checks_every_name_first():
+    reg = make()
+    for n in ["pcan", "soe"]:
+        reg.register(n, object())
+    assert reg.resolve_list("soe, pcan,soe") == ["soe", "pcan"]
+    with pytest.raises(UnknownNameError, match="'soee'"):
+        reg.resolve_list("pcan,soee")
+
+
+def test_build_from_name_mapping_or_callable_drops_none():
+    reg = make()
+    reg.register("pair", lambda a=1, b=2: (a, b))
+    assert reg.build("pair", a=5) == (5, 2)
+    assert reg.build({"name": "pair", "b": 7, "a": None}) == (1, 7)
+    assert reg.build(lambda a=0: a * 2, a=4) == 8
+
+
+def test_builtins_load_lazily_once():
+    calls = []
+
+    def loader(reg):
+        calls.append(1)
+        reg.register("x", object())
+
+    reg = Registry("thing", builtins=loader)
+    assert calls == []
+    assert reg.names() == ["x"] and "x" in reg
+    assert calls == [1]
+
+
+def test_real_dataset_cards_and_aliases():
+    assert set(DATASETS.names()) >= {"oxford", "university", "residential", "business"}
+    assert DATASETS.canonical("us") == "university"
+    assert DATASETS.canonical("RA") == "residential"
+    assert DATASETS.canonical("bd") == "business"
+
+
+def test_import_prbench_does_not_import_torch():
+    code = "import prbench, prbench.cli, prbench.registry, prbench.cards; import sys; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
