@@ -1,0 +1,1 @@
+"""Fixtures for the synth tests (see conftest.py)."""

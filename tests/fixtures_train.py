@@ -1,0 +1,1 @@
+"""Fixtures for the train tests (see conftest.py)."""
