@@ -29,6 +29,8 @@ __all__ = [
 ]
 
 NOT_INHERITED = ("name", "aliases")
+#: top-level keys of a profile that describe it rather than override the card
+PROFILE_META = ("summary", "description")
 
 
 def load_yaml(path: str | Path) -> Any:
@@ -271,6 +273,8 @@ def _apply_layer(data: dict, layer: Mapping, what: str) -> dict:
 
     def walk(node: dict, over: Mapping, prefix: str) -> None:
         for k, v in over.items():
+            if not prefix and k in PROFILE_META:
+                continue
             where = f"{prefix}.{k}" if prefix else k
             if k not in node:
                 raise UnknownNameError("key", where, [f"{prefix}.{n}" if prefix else n for n in node],
