@@ -104,11 +104,29 @@ class Registry:
         canonical = str(name) if name is not None else getattr(obj, "__name__", None)
         if not canonical:
             raise RegistryError(f"cannot register {obj!r} in {self.kind}: no name given")
+        from .plugins import current_plugin
+
+        plugin = current_plugin()
+        if plugin is not None and str(getattr(obj, "__module__", "")).startswith("prbench."):
+            plugin = None  # a built-in module imported by a plugin registers as a built-in
+        if plugin is not None and not self._loading:
+            # a plugin registers after the built-ins are in, so it can never shadow one
+            self._ensure_loaded()
+            source = source or plugin
         aliases = tuple(a for a in aliases if normalise(a) != normalise(canonical))
         for key in (canonical, *aliases):
             k = normalise(key)
             if k in self._keys:
                 first = self._entries[self._keys[k]]
+                if plugin is not None and not self._loading:
+                    import warnings
+
+                    from .plugins import PluginWarning
+
+                    warnings.warn(f"{plugin}: {self.kind} {key!r} is already registered (from "
+                                  f"{first.source}); keeping it and ignoring the plugin's",
+                                  PluginWarning, stacklevel=2)
+                    return obj
                 raise RegistryError(
                     f"{self.kind} {key!r} is already registered as {first.name!r} "
                     f"(from {first.source}: {_describe_origin(first.obj)}); "
@@ -141,8 +159,9 @@ class Registry:
                     importlib.import_module(module)
         finally:
             self._loading = False
-        self._loaded = True
-        from . import plugins  # noqa: WPS433  (late import: plugins import registries)
+        self._loaded = True  # before plugins, which may register into this registry
+        from . import plugins  # late import: plugins import the registries
+
         plugins.load_plugins(self)
 
     # -- lookup -------------------------------------------------------------------------------

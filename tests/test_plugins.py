@@ -1,0 +1,109 @@
+"""Plugin discovery without installing anything: entry points built by hand (the xarray way)."""
+
+import sys
+import textwrap
+import warnings
+from importlib import metadata
+
+import pytest
+
+import prbench.plugins as plugins
+import prbench.registry as R
+from prbench.errors import PrbenchError
+
+
+@pytest.fixture
+def fresh(monkeypatch, tmp_path):
+    """Fresh registries and a fake entry-point table; a plugin package importable from tmp_path."""
+    table: dict[str, list] = {}
+    monkeypatch.setattr(plugins, "_entry_points", lambda group: tuple(table.get(group, ())))
+    monkeypatch.setattr(plugins, "_modules_loaded", False)
+    monkeypatch.delenv("PRBENCH_DISABLE_PLUGINS", raising=False)
+    regs = {}
+    for kind in ("methods", "losses", "blocks"):
+        builtins = R._card_loader("methods") if kind == "methods" else (lambda reg: reg.register("triplet", object(), aliases=["trip"]))
+        if kind == "blocks":
+            builtins = ()
+        regs[kind] = R.Registry(kind[:-1], builtins=builtins)
+        monkeypatch.setitem(R.REGISTRIES, kind, regs[kind])
+    monkeypatch.syspath_prepend(str(tmp_path))
+    pkg = tmp_path / "toy_plugin"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text(textwrap.dedent("""
+        from pathlib import Path
+        CARDS = Path(__file__).parent / "cards"
+        def batch_hard(q, p, n, o):
+            '''Batch-hard triplet (toy).'''
+            return 0.0
+    """))
+    (pkg / "register.py").write_text(textwrap.dedent("""
+        import prbench.registry as R
+        @R.REGISTRIES["losses"].register("toy_loss", aliases=["toy"])
+        def toy_loss(q, p, n, o):
+            return 1.0
+        R.REGISTRIES["losses"].register("triplet", toy_loss)   # a duplicate of a built-in
+    """))
+    (pkg / "broken.py").write_text("raise RuntimeError('boom at import')\n")
+    (pkg / "cards").mkdir()
+    (pkg / "cards" / "pn_gem.yaml").write_text("name: pn_gem\naliases: [pn-gem]\ntitle: PointNet GeM\n")
+    yield table, regs
+    for m in [m for m in sys.modules if m.startswith("toy_plugin")]:
+        del sys.modules[m]
+
+
+def ep(name, value, group):
+    return metadata.EntryPoint(name=name, value=value, group=group)
+
+
+def test_kind_groups_register_objects_and_cards(fresh):
+    table, regs = fresh
+    table["prbench.losses"] = [ep("batch_hard", "toy_plugin:batch_hard", "prbench.losses")]
+    table["prbench.methods"] = [ep("gem", "toy_plugin:CARDS", "prbench.methods")]
+    assert "batch_hard" in regs["losses"]
+    assert regs["losses"].entry("batch_hard").source.startswith("plugin 'batch_hard'")
+    assert regs["methods"].canonical("pn-gem") == "pn_gem"
+    assert "plugin 'gem'" in regs["methods"].entry("pn_gem").source
+
+
+def test_modules_group_registers_with_decorators_and_duplicates_keep_the_builtin(fresh):
+    table, regs = fresh
+    table["prbench.plugins"] = [ep("toy", "toy_plugin.register", "prbench.plugins")]
+    with pytest.warns(plugins.PluginWarning, match="'triplet' is already registered"):
+        names = regs["losses"].names()
+    assert "toy_loss" in names
+    assert regs["losses"].entry("toy").source.startswith("plugin 'toy'")
+    assert regs["losses"].entry("triplet").source == "built-in"
+
+
+def test_broken_plugin_warns_and_is_skipped(fresh):
+    table, regs = fresh
+    table["prbench.plugins"] = [ep("broken", "toy_plugin.broken", "prbench.plugins")]
+    table["prbench.losses"] = [ep("missing", "toy_plugin:nope", "prbench.losses")]
+    with pytest.warns(plugins.PluginWarning) as record:
+        assert regs["losses"].names() == ["triplet"]
+    text = " ".join(str(w.message) for w in record)
+    assert "plugin 'broken'" in text and "boom at import" in text
+    assert "plugin 'missing'" in text and "skipped" in text
+
+
+def test_disable_plugins(fresh, monkeypatch):
+    table, regs = fresh
+    table["prbench.losses"] = [ep("batch_hard", "toy_plugin:batch_hard", "prbench.losses")]
+    monkeypatch.setenv("PRBENCH_DISABLE_PLUGINS", "1")
+    assert regs["losses"].names() == ["triplet"]
+
+
+def test_plugin_option_imports_a_module_strictly(fresh):
+    table, regs = fresh
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", plugins.PluginWarning)
+        plugins.import_plugin_modules(["toy_plugin.register"])
+    assert "--plugin toy_plugin.register" in regs["losses"].entry("toy_loss").source
+    with pytest.raises(PrbenchError, match="cannot import toy_plugin.broken.*boom"):
+        plugins.import_plugin_modules(["toy_plugin.broken"])
+
+
+def test_discovery_is_cached():
+    plugins.reset_cache()
+    a = plugins._entry_points("prbench.methods")
+    assert plugins._entry_points("prbench.methods") is a
