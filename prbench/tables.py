@@ -1,0 +1,248 @@
+"""Table specs -> cells -> runs -> Markdown, CSV and figures.
+
+A table spec (``results/specs/<table>.yaml``, registry ``TABLES``) is data: the protocol, the
+datasets, the metrics, the variants (a method card plus ``--set`` overrides, or ``reported_only``),
+how they are laid out (``rows``/``columns`` over the axes ``dataset``, ``variant``, ``metric``), and
+the paper's reported numbers with their source. A measured cell is never typed by hand: it comes
+from a stored run, or the table shows ``–`` with the reason in a footnote.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .errors import CardError
+
+METRIC_LABELS = {"recall_at_1pct": "AR@1%", "recall_at_1": "AR@1"}
+AXES = ("dataset", "variant", "metric")
+DATASET_LABELS = {"oxford": "Oxford", "university": "U.S.", "residential": "R.A.", "business": "B.D."}
+
+
+@dataclass(frozen=True)
+class Variant:
+    label: str
+    group: str | None = None
+    method: str | None = None
+    overrides: tuple[str, ...] = ()
+    reported_only: bool = False
+
+    @property
+    def key(self) -> str:
+        return f"{self.group} {self.label}" if self.group else self.label
+
+
+@dataclass
+class TableSpec:
+    name: str
+    title: str
+    source: str
+    protocol: str
+    datasets: list[str]
+    metrics: list[str]
+    rows: list[str]
+    columns: list[str]
+    variants: list[Variant]
+    reported: dict = field(default_factory=dict)
+    row_label: str = ""
+
+    def reported_value(self, variant: Variant, metric: str, dataset: str) -> float | None:
+        block = self.reported.get(variant.key)
+        if block is None:
+            return None
+        if len(self.metrics) == 1 and metric not in block:
+            block = {metric: block}  # single-metric shorthand: {dataset: value}
+        v = (block.get(metric) or {}).get(dataset)
+        return None if v is None else float(v)
+
+    def measured_variants(self) -> list[Variant]:
+        return [v for v in self.variants if not v.reported_only]
+
+
+def spec_from_card(data: dict) -> TableSpec:
+    name = data.get("name", "?")
+
+    def need(key: str) -> Any:
+        if key not in data:
+            raise CardError(f"table spec {name!r} has no {key!r}")
+        return data[key]
+
+    variants = []
+    for i, v in enumerate(need("variants")):
+        if not isinstance(v, dict) or "label" not in v:
+            raise CardError(f"table spec {name!r}: variant {i} needs a label")
+        if not v.get("reported_only") and not v.get("method"):
+            raise CardError(f"table spec {name!r}: variant {v['label']!r} needs a method or reported_only: true")
+        sets = v.get("set") or []
+        variants.append(Variant(str(v["label"]), v.get("group"), v.get("method"), tuple(sets),
+                                bool(v.get("reported_only", False))))
+    rows, cols = list(need("rows")), list(need("columns"))
+    for axis in rows + cols:
+        if axis not in AXES:
+            raise CardError(f"table spec {name!r}: unknown axis {axis!r} (valid: {', '.join(AXES)})")
+    return TableSpec(name, data.get("title", name), data.get("source", ""), need("protocol"),
+                     list(need("datasets")), list(need("metrics")), rows, cols, variants,
+                     data.get("reported") or {},
+                     data.get("row_label") or " / ".join(a.capitalize() for a in rows))
+
+
+def load_spec(name: str) -> TableSpec:
+    from .cards import load_card
+
+    return spec_from_card(load_card("tables", name).data)
+
+
+# -- measured values ------------------------------------------------------------------------------
+
+@dataclass
+class Measured:
+    """One measured cell: values over seeds, and the runs they came from."""
+
+    values: list[float]
+    run_ids: list[str]
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.values))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.values, ddof=1)) if len(self.values) > 1 else 0.0
+
+
+#: lookup(variant, dataset) -> {metric: Measured} or a string saying why there is none
+Lookup = Callable[[Variant, str], "dict[str, Measured] | str"]
+
+
+@dataclass
+class Cell:
+    variant: Variant
+    dataset: str
+    metric: str
+    measured: Measured | None
+    reported: float | None
+    missing_reason: str | None = None
+
+
+def collect(spec: TableSpec, lookup: Lookup) -> list[Cell]:
+    cells = []
+    for v in spec.variants:
+        for d in spec.datasets:
+            got: Any = "reported only: not implemented in prbench" if v.reported_only else lookup(v, d)
+            for m in spec.metrics:
+                rep = spec.reported_value(v, m, d)
+                if isinstance(got, dict) and m in got:
+                    cells.append(Cell(v, d, m, got[m], rep))
+                else:
+                    reason = got if isinstance(got, str) else f"metric {m} not stored"
+                    cells.append(Cell(v, d, m, None, rep, reason))
+    return cells
+
+
+def _fmt(x: float | None, decimals: int = 2) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{decimals}f}"
+
+
+def _axis_value(cell: Cell, axis: str) -> str:
+    if axis == "dataset":
+        return DATASET_LABELS.get(cell.dataset, cell.dataset)
+    if axis == "metric":
+        return METRIC_LABELS.get(cell.metric, cell.metric)
+    return cell.variant.key
+
+
+def _order(spec: TableSpec, axis: str) -> list[str]:
+    if axis == "dataset":
+        return [DATASET_LABELS.get(d, d) for d in spec.datasets]
+    if axis == "metric":
+        return [METRIC_LABELS.get(m, m) for m in spec.metrics]
+    return [v.key for v in spec.variants]
+
+
+def render(spec: TableSpec, cells: list[Cell], caption: str, decimals: int = 2,
+           show_reported: bool = True) -> tuple[str, list[dict]]:
+    """Markdown (measured and paper side by side, best per comparison in bold) and CSV rows."""
+    import itertools
+
+    from tabulate import tabulate
+
+    index = {(tuple(_axis_value(c, a) for a in spec.rows), tuple(_axis_value(c, a) for a in spec.columns)): c
+             for c in cells}
+    row_keys = list(itertools.product(*[_order(spec, a) for a in spec.rows]))
+    col_keys = list(itertools.product(*[_order(spec, a) for a in spec.columns]))
+
+    # bold: best along the variant axis within each (dataset, metric, group), measured and paper apart
+    best: dict[tuple, dict[str, float]] = {}
+    for c in cells:
+        k = (c.dataset, c.metric, c.variant.group)
+        for kind, val in (("measured", c.measured.mean if c.measured else None), ("paper", c.reported)):
+            if val is not None:
+                best.setdefault(k, {})
+                best[k][kind] = max(best[k].get(kind, -math.inf), val)
+
+    footnotes: dict[str, int] = {}
+
+    def note(reason: str) -> str:
+        if reason not in footnotes:
+            footnotes[reason] = len(footnotes) + 1
+        return f"–[{footnotes[reason]}]"
+
+    headers = [spec.row_label]
+    for ck in col_keys:
+        label = " ".join(ck)
+        headers.append(f"{label} measured")
+        if show_reported:
+            headers.append(f"{label} paper")
+    body = []
+    csv_rows = []
+    for rk in row_keys:
+        line = [" ".join(rk)]
+        for ck in col_keys:
+            c = index.get((rk, ck))
+            if c is None:
+                line += ["", ""] if show_reported else [""]
+                continue
+            k = (c.dataset, c.metric, c.variant.group)
+            if c.measured is not None:
+                txt = _fmt(c.measured.mean, decimals)
+                if len(c.measured.values) > 1:
+                    txt += f" ± {_fmt(c.measured.std, decimals)}"
+                if math.isclose(c.measured.mean, best[k].get("measured", math.nan)):
+                    txt = f"**{txt}**"
+            else:
+                txt = note(c.missing_reason or "no stored run")
+            line.append(txt)
+            if show_reported:
+                rep = _fmt(c.reported, decimals)
+                if c.reported is not None and math.isclose(c.reported, best[k].get("paper", math.nan)):
+                    rep = f"**{rep}**"
+                line.append(rep)
+            csv_rows.append({
+                "table": spec.name, "protocol": spec.protocol, "variant": c.variant.key,
+                "method": c.variant.method or "", "overrides": ";".join(c.variant.overrides),
+                "dataset": c.dataset, "metric": c.metric,
+                "measured": None if c.measured is None else round(c.measured.mean, 4),
+                "measured_std": None if c.measured is None else round(c.measured.std, 4),
+                "seeds": 0 if c.measured is None else len(c.measured.values),
+                "reported": c.reported,
+                "run_ids": "" if c.measured is None else ";".join(c.measured.run_ids),
+                "missing": c.missing_reason or "",
+            })
+        body.append(line)
+    md = [f"### {spec.title}", "", caption, "",
+          tabulate(body, headers=headers, tablefmt="github", disable_numparse=True), ""]
+    if footnotes:
+        md += [f"[{i}] {reason}" for reason, i in footnotes.items()] + [""]
+    md.append(f"Paper values: {spec.source}. **Bold**: the best measured and the best paper value "
+              f"of each comparison.")
+    return "\n".join(md) + "\n", csv_rows
+
+
+def caption_for(spec: TableSpec, *, profile: str, data: str, seeds: Iterable[int], code: str) -> str:
+    seeds = list(seeds)
+    return (f"*Measured: protocol `{spec.protocol}`, profile `{profile}`, data: {data}, "
+            f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}), "
+            f"code {code}. Paper: the published numbers (real data, paper setting).*")
