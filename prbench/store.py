@@ -1,0 +1,261 @@
+"""The run store: ``results/runs/<method>/<protocol>/<run-id>/``.
+
+A run folder holds what determines a result and what it produced::
+
+    run.json                 manifest: method, protocol, profile, seed, resolved card, data hash,
+                             code version, environment, status ("training" -> "trained")
+    train.log                the training log
+    checkpoints/             written by the training engine (atomic, the last two kept)
+    descriptors/<set>.npz    database and query descriptors of one evaluation set
+    metrics/<set>.json       the protocol's result on that set (recall@1..25, @1%, per pair)
+
+The run id is a hash of what determines the result (the resolved card's model, loss and train
+sections, the profile, the training data hash, the seed and the code version), so ``prbench run``
+reuses a finished run and resumes an unfinished one, and cells shared between tables are trained
+once. Every file is written atomically; a metrics file exists only once it is complete, and a run is
+"trained" only once the engine has returned. Two processes on one store take a lock per run
+(``fcntl.flock``), so no run is trained twice at the same time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import logging
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from . import __version__
+from .errors import PrbenchError
+from .io import atomic_write_json, stable_hash
+
+log = logging.getLogger("prbench.store")
+
+#: the parts of the package whose source decides a trained result; a change there is a new code
+#: version (and so new run ids), a change elsewhere (CLI, tables, docs) is not
+RESULT_CODE = ("nn", "models.py", "losses.py", "mining.py", "train.py", "embed.py", "evaluate.py",
+               "data/tuples.py", "data/queries.py", "data/layout.py")
+
+STATUS_TRAINING = "training"
+STATUS_TRAINED = "trained"
+
+
+def code_version() -> str:
+    """``<version>+<hash of the result-determining source files>``."""
+    pkg = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for part in RESULT_CODE:
+        p = pkg / part
+        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.is_file() else [])
+        for f in files:
+            h.update(str(f.relative_to(pkg)).encode())
+            h.update(f.read_bytes())
+    return f"{__version__}+{h.hexdigest()[:10]}"
+
+
+def environment(device: str | None = None) -> dict:
+    env = {"python": platform.python_version(), "platform": platform.platform(),
+           "machine": platform.machine(), "cpu_count": os.cpu_count(), "prbench": __version__}
+    if "torch" in sys.modules or device:
+        import torch
+
+        env["torch"] = torch.__version__
+        env["threads"] = torch.get_num_threads()
+        if device and device.startswith("cuda") and torch.cuda.is_available():
+            env["gpu"] = torch.cuda.get_device_name(0)
+    if device:
+        env["device"] = device
+    return env
+
+
+def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_hash: str, seed: int,
+                 code: str | None = None) -> dict:
+    """What determines a trained result; its hash is the run id. The card's name, aliases and
+    title are not part of it: two cards that resolve to the same configuration share a run."""
+    return {
+        "model": card_data.get("model"),
+        "loss": card_data.get("loss"),
+        "train": card_data.get("train"),
+        "protocol": protocol,
+        "profile": profile,
+        "data_hash": data_hash,
+        "seed": int(seed),
+        "code_version": code or code_version(),
+    }
+
+
+def run_id_of(identity: dict) -> str:
+    return stable_hash(identity, length=12)
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+@dataclass
+class Run:
+    """One run folder."""
+
+    path: Path
+    manifest: dict = field(default_factory=dict)
+
+    @property
+    def run_id(self) -> str:
+        return self.path.name
+
+    @property
+    def method(self) -> str:
+        return self.manifest.get("method", self.path.parent.parent.name)
+
+    @property
+    def protocol(self) -> str:
+        return self.manifest.get("protocol", self.path.parent.name)
+
+    @property
+    def status(self) -> str:
+        return self.manifest.get("status", "incomplete")
+
+    @property
+    def trained(self) -> bool:
+        return self.status == STATUS_TRAINED
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.path / "checkpoints"
+
+    def metrics_path(self, dataset: str) -> Path:
+        return self.path / "metrics" / f"{dataset}.json"
+
+    def descriptors_path(self, dataset: str) -> Path:
+        return self.path / "descriptors" / f"{dataset}.npz"
+
+    def metrics(self, dataset: str) -> dict | None:
+        p = self.metrics_path(dataset)
+        if not p.is_file():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            log.warning("%s is unreadable; it will be recomputed", p)
+            return None
+
+    def evaluated(self) -> list[str]:
+        d = self.path / "metrics"
+        return sorted(p.stem for p in d.glob("*.json")) if d.is_dir() else []
+
+    def size_bytes(self) -> int:
+        return sum(f.stat().st_size for f in self.path.rglob("*") if f.is_file())
+
+    def write_manifest(self, **updates: Any) -> None:
+        self.manifest.update(updates)
+        self.manifest["updated"] = _now()
+        atomic_write_json(self.path / "run.json", self.manifest)
+
+    def write_metrics(self, dataset: str, metrics: dict) -> None:
+        atomic_write_json(self.metrics_path(dataset), metrics)
+
+
+class RunStore:
+    """The run folders under ``<results>/runs``."""
+
+    def __init__(self, results_dir: str | os.PathLike):
+        self.results_dir = Path(results_dir)
+        self.root = self.results_dir / "runs"
+
+    def check_writable(self) -> None:
+        """Fail early, with the fix, if the results folder cannot be written."""
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            probe = self.root / f".write-test-{os.getpid()}"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as e:
+            raise PrbenchError(f"the results folder {self.results_dir} is not writable: {e.strerror or e}",
+                               hint="pass --results DIR with a writable folder") from None
+
+    def path_for(self, method: str, protocol: str, run_id: str) -> Path:
+        return self.root / method / protocol / run_id
+
+    def find(self, run_id: str, protocol: str | None = None) -> Run | None:
+        """A run by id, under whatever method name first created it."""
+        pattern = f"*/{protocol or '*'}/{run_id}"
+        for p in sorted(self.root.glob(pattern)):
+            if p.is_dir():
+                return self.load(p)
+        return None
+
+    def load(self, path: Path) -> Run:
+        manifest: dict = {}
+        mf = path / "run.json"
+        if mf.is_file():
+            try:
+                manifest = json.loads(mf.read_text())
+            except (OSError, json.JSONDecodeError):
+                log.warning("%s is unreadable; treating the run as incomplete", mf)
+        return Run(path, manifest)
+
+    def open(self, method: str, protocol: str, identity: dict, **manifest: Any) -> Run:
+        """The run for ``identity``: the existing one (any method name) or a new folder."""
+        run_id = run_id_of(identity)
+        existing = self.find(run_id, protocol)
+        if existing is not None:
+            if not existing.manifest:
+                existing.write_manifest(run_id=run_id, method=method, protocol=protocol,
+                                        identity=identity, status=STATUS_TRAINING, created=_now(), **manifest)
+            return existing
+        run = Run(self.path_for(method, protocol, run_id))
+        run.path.mkdir(parents=True, exist_ok=True)
+        run.write_manifest(run_id=run_id, method=method, protocol=protocol, identity=identity,
+                           status=STATUS_TRAINING, created=_now(), **manifest)
+        return run
+
+    def runs(self) -> list[Run]:
+        if not self.root.is_dir():
+            return []
+        return [self.load(p) for p in sorted(self.root.glob("*/*/*")) if p.is_dir() and not p.name.startswith(".")]
+
+    @contextlib.contextmanager
+    def lock(self, run: Run, *, wait: bool = True, poll: float = 2.0) -> Iterator[None]:
+        """Hold the run's lock; a second process waits (saying so) until the first is done."""
+        lock_path = run.path / ".lock"
+        run.path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                import fcntl
+            except ImportError:  # pragma: no cover - Windows: no advisory locks, single process
+                fcntl = None
+            if fcntl is not None:
+                told = False
+                while True:
+                    try:
+                        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                        break
+                    except BlockingIOError:
+                        if not wait:
+                            raise PrbenchError(f"run {run.run_id} is in use by another prbench process") from None
+                        if not told:
+                            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
+                            log.info("run %s is being worked on by %s; waiting for it", run.run_id, holder)
+                            told = True
+                        time.sleep(poll)
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"pid {os.getpid()}".encode(), 0)
+            yield
+        finally:
+            os.close(fd)
+
+    def remove(self, run: Run) -> None:
+        shutil.rmtree(run.path)
+        # drop empty <method>/<protocol> folders
+        for parent in (run.path.parent, run.path.parent.parent):
+            with contextlib.suppress(OSError):
+                parent.rmdir()
