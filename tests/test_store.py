@@ -75,5 +75,5 @@ def test_unwritable_results_folder_is_a_clear_error(tmp_path):
     # a results path below a regular file cannot be created, even by root
     blocker = tmp_path / "results"
     blocker.write_text("not a folder")
-    with pytest.raises(PrbenchError, match="not writable.*--results DIR"):
+    with pytest.raises(PrbenchError, match="(?s)not writable.*--results DIR"):
         RunStore(blocker / "inner").check_writable()
