@@ -1,0 +1,128 @@
+"""``prbench train``: train one method on one protocol with the training engine."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+HELP = "train one method on one protocol (checkpoints, resume, any registered loss)"
+DESCRIPTION = """Train a method card's recipe on the baseline or refine protocol.
+
+Checkpoints go to the run store (results/runs/<method>/<protocol>/<run-id>/) unless --out names a
+folder; an interrupted run (Ctrl-C, SIGTERM, a crash) continues where it stopped when started
+again with the same arguments. Several processes: torchrun --nproc_per_node N $(which prbench) train ...
+
+examples:
+  prbench train --method soe --protocol baseline --synthetic --profile cpu
+  prbench train --method pointnetvlad --loss hphn_quadruplet --set train.epochs=2 --synthetic
+  prbench train --method pcan --data-root /data/benchmark_datasets --device cuda
+"""
+
+log = logging.getLogger("prbench.train")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", required=True, help="a method card (prbench list methods)")
+    p.add_argument("--protocol", default="baseline", help="baseline (Oxford) or refine (Oxford, U.S., R.A.)")
+    p.add_argument("--profile", default="paper", help="paper, cpu or smoke (prbench list profiles)")
+    p.add_argument("--loss", default=None, help="train with this loss instead of the card's (prbench list losses)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a card key, e.g. --set train.epochs=2 (repeatable)")
+    p.add_argument("--synthetic", action="store_true",
+                   help="use the synthetic benchmark: the tree at --data-root if given (written by "
+                        "prbench synth), else the one of --size, generated on first use")
+    p.add_argument("--data-root", default=None, metavar="ROOT",
+                   help="the benchmark_datasets folder (default: $PRBENCH_DATA_ROOT or the data home)")
+    p.add_argument("--size", default="cpu", help="synthetic benchmark size: smoke, cpu or full (with --synthetic)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the run store)")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="continue from the newest good checkpoint (default); --no-resume starts afresh")
+    p.add_argument("--checkpoint-minutes", type=float, default=10.0, metavar="M",
+                   help="also checkpoint every M minutes within an epoch (default 10)")
+    p.add_argument("--max-steps", type=int, default=None, metavar="N",
+                   help="stop after N optimiser steps in all (with a checkpoint), e.g. to time a step")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..cards import load_card
+    from ..data.sources import protocol as get_protocol, resolve_source
+    from ..errors import PrbenchError
+    from ..registry import LOSSES, METHODS
+
+    # every name first, before any work
+    method = METHODS.canonical(args.method)
+    proto = get_protocol(args.protocol)["name"]
+    overrides = list(args.overrides)
+    if args.loss is not None:
+        overrides.append(f"loss.name={LOSSES.canonical(args.loss)}")
+    card = load_card("methods", method, profile=args.profile, overrides=overrides)
+    if args.max_steps is not None and args.max_steps < 1:
+        raise PrbenchError(f"--max-steps must be at least 1, got {args.max_steps}")
+    if args.checkpoint_minutes <= 0:
+        raise PrbenchError(f"--checkpoint-minutes must be positive, got {args.checkpoint_minutes}")
+
+    from ..data.queries import training_set, validation_set
+    from ..embed import resolve_device
+
+    device = resolve_device(args.device)
+    progress = not args.quiet
+    source = resolve_source(args.data_root, synthetic=args.synthetic, size=args.size, seed=0)
+    ts = training_set(source, proto, progress=progress)
+    try:
+        vs = validation_set(source, proto, progress=progress)
+    except PrbenchError as e:
+        log.warning("no validation loss: %s", e.message)
+        vs = None
+    if vs is not None and len(vs) == 0:
+        vs = None
+
+    run_record = None
+    if args.out is not None:
+        out = args.out
+        lock = None
+    else:
+        from ..paths import default_results_dir
+        from ..store import RunStore, environment, run_identity
+
+        store = RunStore(default_results_dir())
+        store.check_writable()
+        identity = run_identity(card.data, protocol=proto, profile=card.profile, data_hash=ts.data_hash,
+                                seed=args.seed)
+        run_record = store.open(method, proto, identity, profile=card.profile, seed=args.seed,
+                                card=card.data, data_hash=ts.data_hash, data_root=str(source.root),
+                                synthetic=source.synthetic, environment=environment(str(device)))
+        out = run_record.path
+        lock = store.lock(run_record)
+
+    from ..train import TrainingInterrupted, train
+
+    t0 = time.perf_counter()
+    try:
+        if lock is not None:
+            with lock:
+                result = train(card, ts, source.root, out, validation_set=vs, device=device, seed=args.seed,
+                               resume=args.resume, progress=progress, checkpoint_minutes=args.checkpoint_minutes,
+                               max_steps=args.max_steps)
+        else:
+            result = train(card, ts, source.root, out, validation_set=vs, device=device, seed=args.seed,
+                           resume=args.resume, progress=progress, checkpoint_minutes=args.checkpoint_minutes,
+                           max_steps=args.max_steps)
+    except TrainingInterrupted as e:
+        print(f"prbench: interrupted; checkpoint {e.checkpoint} saved. Run the same command again to continue.")
+        return 128 + int(e.signum)
+    wall = time.perf_counter() - t0
+    if run_record is not None and result.complete:
+        from ..store import STATUS_TRAINED
+
+        run_record.write_manifest(status=STATUS_TRAINED, checkpoint=str(result.checkpoint), steps=result.steps,
+                                  history=result.history, train_seconds=round(wall, 1))
+    last = result.history[-1] if result.history else {}
+    loss = last.get("train_loss")
+    state = "trained" if result.complete else f"stopped after {result.steps} steps (--max-steps)"
+    print(f"{method} ({card.profile}) on {proto}: {state}; {result.steps} steps"
+          + (f", last epoch's train loss {loss:.4f}" if isinstance(loss, float) else "")
+          + f", {wall:.1f} s\ncheckpoint: {result.checkpoint}")
+    return 0
