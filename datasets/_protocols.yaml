@@ -10,9 +10,10 @@ baseline:
   train: [oxford]
   positive_radius: positive        # key into each dataset card's radii: 10 m
   negative_radius: negative        # 50 m
-  # the in-region rows of the training folders are kept as test_queries_baseline: the validation
-  # loss printed during training (never used to select a model)
-  validation: true
+  # validation: the protocol whose validation set this one uses. Baseline keeps the in-region rows
+  # of its training folders as test_queries_baseline (one KD-tree over them, same radii): the
+  # validation loss printed during training, never used to select a model.
+  validation: baseline
   evaluate: [oxford, university, residential, business]
   official_files:
     train: training_queries_baseline.pickle
@@ -25,7 +26,9 @@ refine:
   train: [residential, university, oxford]
   positive_radius: refine_positive # 12.5 m
   negative_radius: negative        # 50 m
-  validation: false                # in-region rows are dropped
+  # in-region rows are dropped; the official refine run is the same training code with only
+  # TRAIN_FILE changed, so it still prints its validation loss on test_queries_baseline
+  validation: baseline
   evaluate: [oxford, university, residential, business]
   official_files:
     train: training_queries_refine.pickle

@@ -16,5 +16,9 @@ submaps:
 runs:
   train: []
   test: [business_run1, business_run2, business_run3, business_run4, business_run5]
+  # generate_test_sets.py: range(5) of sorted(os.listdir('inhouse_datasets/'))
+  official_test_positions: [0, 1, 2, 3, 4]
 test_region:
-  centres: []   # no boxes: every submap is a query
+  centres: []   # no boxes
+# generate_test_sets.py special-cases output_name == "business": every row is a query
+queries: all

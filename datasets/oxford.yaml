@@ -15,6 +15,7 @@ runs:
   # generate_training_tuples_{baseline,refine}.py: range(len(all_folders)-1), i.e. every run but
   # the last in sorted order, which is 2015-11-13-10-28-08 (also a test run). prbench says it by name.
   train: {all_except: [2015-11-13-10-28-08]}
+  official_train_positions: all_but_last
   # generate_test_sets.py index_list = [5,6,7,9,10,11,12,13,14,15,16,17,18,19,22,24,31,32,33,38,39,43,44]
   # into the sorted 45 runs; by name (Suoivy/LPD-net#1):
   test:

@@ -15,6 +15,10 @@ submaps:
 runs:
   train: [residential_run1, residential_run2, residential_run3, residential_run4, residential_run5]
   test: [residential_run1, residential_run2, residential_run3, residential_run4, residential_run5]
+  # range(5,10) of sorted(os.listdir('inhouse_datasets/')) in generate_test_sets.py, and the first
+  # half of range(5,15) in generate_training_tuples_refine.py
+  official_train_positions: [5, 6, 7, 8, 9]
+  official_test_positions: [5, 6, 7, 8, 9]
 test_region:
   centres:   # p8..p10
     - [360895.486453, 144999.915143]

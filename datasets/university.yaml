@@ -16,6 +16,10 @@ runs:
   # refine uses inhouse runs range(5,15) of the sorted listing = residential_run1-5, university_run1-5
   train: [university_run1, university_run2, university_run3, university_run4, university_run5]
   test: [university_run1, university_run2, university_run3, university_run4, university_run5]
+  # range(10,15) of sorted(os.listdir('inhouse_datasets/')) in generate_test_sets.py, and the
+  # second half of range(5,15) in generate_training_tuples_refine.py
+  official_train_positions: [10, 11, 12, 13, 14]
+  official_test_positions: [10, 11, 12, 13, 14]
 test_region:
   centres:   # p5..p7
     - [363621.292362, 142864.19756]

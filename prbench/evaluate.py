@@ -1,0 +1,363 @@
+"""The PointNetVLAD evaluation protocol (reference §3), vectorised.
+
+For every ordered pair (database run m, query run n), m != n: each query of run n whose list of
+true neighbours in run m (``query_sets[n][i][m]``, the rows within 25 m) is not empty retrieves
+its 25 nearest database descriptors of run m (Euclidean); recall@N counts the queries whose first
+true neighbour is among the first N, recall@1% those with a true neighbour among the first
+``max(int(round(len(database[m]) / 100)), 1)`` (Python 3 ``round``: half to even; capped at the 25
+retrieved, as the official code). Per pair ``recall@N = cumsum / num_evaluated * 100``; the result
+is the unweighted mean over pairs (macro average), accumulated in the official order.
+
+Beside the official figures: ``pooled_recall_at_n`` / ``pooled_recall_at_1pct`` (pooled over all
+evaluated queries instead of averaged over pairs) and ``recall_at_1pct_uncapped`` (the 1 % cut-off
+without the 25-neighbour cap). Ties in descriptor distance go to the lower database index.
+
+Instead of one KD-tree query per query (the official loop: ~27 s for Oxford on 2 cores), each
+database run is compared with all its queries at once by one float64 matrix product; a query's
+result is fully determined by the rank of its first true neighbour in retrieval order (recall@N:
+rank < N; recall@1 %: rank < cut-off; the top-1 similarity: rank 0), which is counted directly
+instead of sorting the 25 nearest.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import DataError
+
+log = logging.getLogger("prbench.evaluate")
+
+__all__ = ["average_recall", "RecallResult", "PairRecall", "one_percent_threshold"]
+
+
+def one_percent_threshold(database_size: int) -> int:
+    """The official 1 % cut-off ``max(int(round(n / 100.0)), 1)`` (round half to even)."""
+    return max(int(round(database_size / 100.0)), 1)
+
+
+@dataclass
+class PairRecall:
+    """One ordered pair: database run ``m``, query run ``n``."""
+
+    m: int
+    n: int
+    num_queries: int               # queries of run n
+    num_evaluated: int             # those with at least one true neighbour in run m
+    threshold: int                 # the 1 % cut-off for run m's database
+    recall_at_n: np.ndarray        # percent, (num_neighbors,)
+    recall_at_1pct: float          # percent (official: within the 25 retrieved)
+    recall_at_1pct_uncapped: float
+    top1_similarity: float | None  # mean top-1 dot product over queries whose top-1 is correct
+    hits_at_n: np.ndarray          # cumulative counts (for pooling)
+    hits_1pct: int
+    hits_1pct_uncapped: int
+    similarities: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+    def to_dict(self) -> dict:
+        return {"m": self.m, "n": self.n, "num_queries": self.num_queries,
+                "num_evaluated": self.num_evaluated, "threshold": self.threshold,
+                "recall_at_n": [float(x) for x in self.recall_at_n],
+                "recall_at_1": float(self.recall_at_n[0]) if self.num_evaluated else None,
+                "recall_at_1pct": self.recall_at_1pct,
+                "recall_at_1pct_uncapped": self.recall_at_1pct_uncapped,
+                "top1_similarity": self.top1_similarity}
+
+
+@dataclass
+class RecallResult:
+    """Average recall over the ordered run pairs (percent)."""
+
+    recall_at_n: np.ndarray            # (num_neighbors,): official "Average Recall @N"
+    recall_at_1pct: float              # official "Average Top 1% Recall"
+    average_similarity: float | None   # official "Average Similarity"
+    pairs: list[PairRecall]            # evaluated pairs, official order (m outer, n inner)
+    excluded_pairs: list[tuple[int, int]]  # pairs without any evaluable query (not averaged)
+    pooled_recall_at_n: np.ndarray     # extra: pooled over queries
+    pooled_recall_at_1pct: float       # extra: pooled over queries
+    recall_at_1pct_uncapped: float     # extra: macro average, 1 % cut-off without the 25 cap
+    num_neighbors: int = 25
+    runs: list[str] | None = None
+
+    @property
+    def recall_at_1(self) -> float:
+        return float(self.recall_at_n[0])
+
+    def to_dict(self, pairs: bool = True) -> dict:
+        out: dict[str, Any] = {
+            "protocol": "PointNetVLAD average recall: ordered run pairs m != n, queries without a "
+                        "true neighbour skipped, macro average over pairs",
+            "num_neighbors": self.num_neighbors,
+            "recall_at_1": self.recall_at_1,
+            "recall_at_1pct": float(self.recall_at_1pct),
+            "recall_at_n": [float(x) for x in self.recall_at_n],
+            "average_similarity": None if self.average_similarity is None else float(self.average_similarity),
+            "num_pairs": len(self.pairs),
+            "excluded_pairs": [list(p) for p in self.excluded_pairs],
+            "extras": {
+                "pooled_recall_at_1": float(self.pooled_recall_at_n[0]),
+                "pooled_recall_at_1pct": float(self.pooled_recall_at_1pct),
+                "pooled_recall_at_n": [float(x) for x in self.pooled_recall_at_n],
+                "recall_at_1pct_uncapped": float(self.recall_at_1pct_uncapped),
+            },
+        }
+        if self.runs is not None:
+            out["runs"] = list(self.runs)
+        if pairs:
+            out["pairs"] = [p.to_dict() for p in self.pairs]
+        return out
+
+    def summary_rows(self) -> list[tuple[str, str]]:
+        """(metric, value) rows for a printed table."""
+        sim = "-" if self.average_similarity is None else f"{self.average_similarity:.4f}"
+        return [
+            ("AR@1 (official)", f"{self.recall_at_1:.2f}"),
+            ("AR@1% (official)", f"{self.recall_at_1pct:.2f}"),
+            ("AR@5", f"{self.recall_at_n[min(4, len(self.recall_at_n) - 1)]:.2f}"),
+            (f"AR@{self.num_neighbors}", f"{self.recall_at_n[-1]:.2f}"),
+            ("AR@1% without the 25-neighbour cap (extra)", f"{self.recall_at_1pct_uncapped:.2f}"),
+            ("pooled R@1 over queries (extra)", f"{self.pooled_recall_at_n[0]:.2f}"),
+            ("pooled R@1% over queries (extra)", f"{self.pooled_recall_at_1pct:.2f}"),
+            ("average similarity (top-1 dot product)", sim),
+            ("pairs evaluated", f"{len(self.pairs)} of {len(self.pairs) + len(self.excluded_pairs)}"),
+            ("queries evaluated (over pairs)", f"{sum(p.num_evaluated for p in self.pairs)}"),
+        ]
+
+
+def _as_runs(arrays, what: str) -> list[np.ndarray]:
+    if isinstance(arrays, np.ndarray) and arrays.dtype != object:
+        raise DataError([f"{what} must be a list over runs of (n, D) arrays, got one array of shape "
+                         f"{arrays.shape}"], what="the evaluation inputs")
+    try:
+        out = [np.asarray(a) for a in arrays]
+    except TypeError:
+        raise DataError([f"{what} must be a list over runs of (n, D) arrays, got {type(arrays).__name__}"],
+                        what="the evaluation inputs") from None
+    return out
+
+
+def _neighbour_csr(query_sets, lens_q: list[int], lens_db: list[int]):
+    """``(offsets, indptr, indices)`` over slots ``g * R + m`` from an official query structure or an
+    :class:`~prbench.data.queries.EvaluationSet`."""
+    R = len(lens_q)
+    if hasattr(query_sets, "neighbour_csr"):
+        offsets, ptr, idx = query_sets.neighbour_csr()
+        return offsets, ptr, np.asarray(idx, dtype=np.int64)
+    problems = []
+    if len(query_sets) != R:
+        raise DataError([f"query_sets has {len(query_sets)} runs but there are {R} descriptor runs"],
+                        what="the evaluation inputs")
+    lists = []
+    for n in range(R):
+        qs = query_sets[n]
+        if len(qs) != lens_q[n]:
+            problems.append(f"run {n}: {lens_q[n]} query descriptors but {len(qs)} queries in query_sets")
+            continue
+        for i in range(len(qs)):
+            try:
+                entry = qs[i]
+            except (KeyError, IndexError):
+                problems.append(f"run {n}: query_sets has no query {i}")
+                break
+            for m in range(R):
+                if m == n:
+                    lists.append(())
+                    continue
+                try:
+                    lists.append(entry[m])
+                except (KeyError, IndexError, TypeError):
+                    problems.append(f"run {n}, query {i}: no true-neighbour list for database run {m}")
+                    lists.append(())
+    if problems:
+        raise DataError(problems, what="the evaluation inputs")
+    lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    ptr = np.zeros(len(lists) + 1, dtype=np.int64)
+    np.cumsum(lens, out=ptr[1:])
+    idx = (np.fromiter((j for x in lists for j in x), dtype=np.int64, count=int(ptr[-1]))
+           if ptr[-1] else np.zeros(0, np.int64))
+    offsets = np.zeros(R + 1, dtype=np.int64)
+    np.cumsum(lens_q, out=offsets[1:])
+    return offsets, ptr, idx
+
+_U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
+
+
+def _exact_keys(D, dn, Qrows, js):
+    """float64 ranking keys ``|d_j|^2 - 2 q.d_j`` of the pairs (row of ``Qrows``, ``js``)."""
+    return dn[js] - 2.0 * np.einsum("ij,ij->i", Qrows, D[js])
+
+
+def _first_true_rank(Q, Q32, qnorm, D, rows, starts, cnt, idx):
+    """For each query row ``rows[r]``: the rank, in retrieval order (ascending Euclidean distance,
+    ties to the lower database index), of its first true neighbour in database ``D``, and that
+    neighbour's index. ``starts``/``cnt`` locate the query's true-neighbour list in ``idx``.
+
+    The ranking key of database row j is ``|d_j|^2 - 2 q.d_j`` (the squared distance less the
+    query's constant). One float32 matrix product ranks everything; a rigorous bound on its
+    rounding error marks the queries where a key is too close to their first true neighbour's for
+    float32 to order them (a few per thousand), and only those keys are computed again in
+    float64, so the result is the float64 one.
+    """
+    nr, L = len(rows), len(D)
+    if nr == 0 or L == 0:
+        return np.zeros(nr, np.int64), np.zeros(nr, np.int64)
+    row_start = np.concatenate(([0], np.cumsum(cnt)[:-1]))
+    tj = idx[np.repeat(starts - row_start, cnt) + np.arange(cnt.sum())].astype(np.int64)
+    tr = np.repeat(np.arange(nr), cnt)
+    dn = np.einsum("ij,ij->i", D, D)
+    # error bound of a float32 key (dot products of length d: gamma_d; inputs rounded to float32)
+    d = D.shape[1]
+    gamma = d * _U32 / (1 - d * _U32)
+    dmax = float(np.sqrt(dn.max()))
+    eps = 2.0 * ((gamma + 2 * _U32) * (dmax * dmax + 2.0 * qnorm[rows] * dmax) + 4 * _U32 * qnorm[rows] * dmax)
+    score = Q32[rows] @ (-2.0 * D.astype(np.float32)).T
+    score += dn.astype(np.float32)[None, :]
+    # the true neighbour with the smallest float32 key; the exact first one is within eps of it
+    tv = score[tr, tj]
+    approx_min = np.minimum.reduceat(tv, row_start)
+    at_min = np.flatnonzero(tv == approx_min[tr])
+    best = tj[at_min[np.unique(tr[at_min], return_index=True)[1]]]
+    # keys surely before it (< min - 2 eps), and keys float32 cannot order against it
+    lo = np.nextafter((approx_min - 2.0 * eps).astype(np.float32), np.float32(-np.inf))
+    hi = np.nextafter((approx_min + 2.0 * eps).astype(np.float32), np.float32(np.inf))
+    c_lo = np.count_nonzero(score < lo[:, None], axis=1)
+    c_hi = np.count_nonzero(score <= hi[:, None], axis=1)
+    rank = c_lo.astype(np.int64)
+    # a band holding more than that neighbour: order the band by exact (float64) keys
+    for r in np.flatnonzero(c_hi - c_lo > 1):
+        band = np.flatnonzero((score[r] >= lo[r]) & (score[r] <= hi[r]))
+        keys = _exact_keys(D, dn, np.broadcast_to(Q[rows[r]], (len(band), d)), band)
+        is_true = np.isin(band, tj[row_start[r]:row_start[r] + cnt[r]])
+        t = np.lexsort((band[is_true], keys[is_true]))[0]
+        best[r], kmin = band[is_true][t], keys[is_true][t]
+        rank[r] += int(np.count_nonzero((keys < kmin) | ((keys == kmin) & (band < best[r]))))
+    return rank, best
+
+
+def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray], query_sets,
+                   num_neighbors: int = 25) -> RecallResult:
+    """Average recall@1..``num_neighbors`` and recall@1 % of the PointNetVLAD protocol.
+
+    ``database[m]`` / ``queries[n]``: ``(len_run, D)`` descriptor arrays per run; ``query_sets``:
+    the official query structure (``query_sets[n][i][m]`` = indices into ``database[m]`` within
+    25 m) or an :class:`~prbench.data.queries.EvaluationSet`. Pairs with no evaluable query are
+    reported in ``excluded_pairs`` and left out of the averages, with a warning (the official code
+    divides by zero there). A database run smaller than ``num_neighbors`` retrieves all its rows
+    (the official KD-tree query fails there).
+    """
+    db = _as_runs(database, "database")
+    qs = _as_runs(queries, "queries")
+    K = int(num_neighbors)
+    problems = []
+    if K < 1:
+        problems.append(f"num_neighbors must be at least 1, got {num_neighbors}")
+    R = len(db)
+    if len(qs) != R:
+        problems.append(f"{R} database runs but {len(qs)} query runs")
+    if R < 2:
+        problems.append(f"{R} run(s): the protocol needs at least 2 runs (pairs m != n)")
+    dims = set()
+    for what, runs in (("database", db), ("queries", qs)):
+        for k, a in enumerate(runs):
+            if a.ndim != 2:
+                problems.append(f"{what}[{k}] has shape {a.shape}, expected (n, D)")
+                continue
+            if a.dtype.kind not in "fiu":
+                problems.append(f"{what}[{k}] has dtype {a.dtype}, expected numbers")
+                continue
+            dims.add(a.shape[1])
+            if a.size and not np.isfinite(a).all():
+                bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+                problems.append(f"{what}[{k}] has NaN or infinite descriptors (rows {bad[:5].tolist()})")
+    if len(dims) > 1:
+        problems.append(f"descriptors of different dimensions: {sorted(dims)}")
+    if problems:
+        raise DataError(problems, what="the evaluation inputs")
+    lens_db = [len(a) for a in db]
+    lens_q = [len(a) for a in qs]
+    offsets, ptr, idx = _neighbour_csr(query_sets, lens_q, lens_db)
+    if len(offsets) != R + 1 or offsets[-1] != sum(lens_q) or len(ptr) != offsets[-1] * R + 1:
+        raise DataError([f"the query sets ({len(offsets) - 1} runs, {offsets[-1]} queries) do not match "
+                         f"the query descriptors ({R} runs, {sum(lens_q)} queries)"],
+                        what="the evaluation inputs")
+    G = int(offsets[-1])
+    owner = np.repeat(np.arange(R), lens_q)
+    Q = np.concatenate(qs).astype(np.float64) if G else np.zeros((0, next(iter(dims), 1)))
+    Q32 = Q.astype(np.float32)
+    qnorm = np.sqrt(np.einsum("ij,ij->i", Q, Q))
+    all_slots_len = np.diff(ptr).reshape(G, R) if G else np.zeros((0, R), np.int64)
+
+    if ptr[-1]:
+        entry_run = np.repeat(np.tile(np.arange(R), G), np.diff(ptr))
+        bad = (idx < 0) | (idx >= np.asarray(lens_db)[entry_run])
+        if bad.any():
+            runs_bad = sorted(set(entry_run[bad].tolist()))
+            raise DataError([f"query_sets refers to row {int(idx[bad & (entry_run == m)].max())} of database "
+                             f"run {m}, which has {lens_db[m]} descriptors" for m in runs_bad],
+                            what="the evaluation inputs",
+                            hint="the query sets and the descriptors must come from the same evaluation set")
+
+    pairs: list[PairRecall] = []
+    excluded: list[tuple[int, int]] = []
+    for m in range(R):
+        L = lens_db[m]
+        D = db[m].astype(np.float64)
+        lens_m = all_slots_len[:, m]
+        rows = np.flatnonzero((owner != m) & (lens_m > 0))  # only the queries that are evaluated
+        threshold = one_percent_threshold(L)
+        rank, best = _first_true_rank(Q, Q32, qnorm, D, rows, ptr[rows * R + m], lens_m[rows], idx)
+        k_ret = min(K, L)  # the official code retrieves 25 (fewer only if the run is smaller)
+        hit = rank < k_ret
+        one_pct = rank < min(threshold, k_ret)  # indices[0:threshold] of the retrieved
+        one_pct_unc = rank < threshold
+        top1 = rank == 0
+        for n in range(R):
+            if n == m:
+                continue
+            sel = (rows >= offsets[n]) & (rows < offsets[n + 1])
+            num_eval = int(sel.sum())
+            if num_eval == 0:
+                excluded.append((m, n))
+                continue
+            counts = np.bincount(rank[sel & hit], minlength=K)[:K]
+            recall = (np.cumsum(counts) / float(num_eval)) * 100
+            s = sel & top1
+            sims = np.einsum("ij,ij->i", Q[rows[s]], D[best[s]]) if s.any() else np.zeros(0)
+            h1 = int(one_pct[sel].sum())
+            hu = int(one_pct_unc[sel].sum())
+            pairs.append(PairRecall(
+                m=m, n=n, num_queries=lens_q[n], num_evaluated=num_eval, threshold=threshold,
+                recall_at_n=recall, recall_at_1pct=(h1 / float(num_eval)) * 100,
+                recall_at_1pct_uncapped=(hu / float(num_eval)) * 100,
+                top1_similarity=float(sims.mean()) if len(sims) else None,
+                hits_at_n=np.cumsum(counts), hits_1pct=h1, hits_1pct_uncapped=hu, similarities=sims))
+    if excluded:
+        log.warning("warning: %d of %d run pairs have no query with a true neighbour and are left out "
+                    "of the averages: %s", len(excluded), R * (R - 1),
+                    ", ".join(f"(db {m}, query {n})" for m, n in excluded[:10])
+                    + (" ..." if len(excluded) > 10 else ""))
+    if not pairs:
+        raise DataError(["no run pair has a query with a true neighbour: nothing to evaluate"],
+                        what="the evaluation inputs",
+                        hint="check that query_sets belongs to these descriptors and that runs overlap")
+    # aggregate exactly as the official evaluate_model: a running float64 sum over pairs / count,
+    # np.mean of the per-pair one-percent recalls, np.mean of all top-1 similarities
+    total = np.zeros(K)
+    for p in pairs:
+        total += np.array(p.recall_at_n)
+    ave_recall = total / len(pairs)
+    ave_one = float(np.mean([p.recall_at_1pct for p in pairs]))
+    ave_unc = float(np.mean([p.recall_at_1pct_uncapped for p in pairs]))
+    sims = np.concatenate([p.similarities for p in pairs])
+    n_eval = sum(p.num_evaluated for p in pairs)
+    pooled = sum(p.hits_at_n for p in pairs) / float(n_eval) * 100
+    pooled_one = sum(p.hits_1pct for p in pairs) / float(n_eval) * 100
+    runs = list(getattr(query_sets, "runs", [])) or None
+    return RecallResult(recall_at_n=ave_recall, recall_at_1pct=ave_one,
+                        average_similarity=float(np.mean(sims)) if len(sims) else None,
+                        pairs=pairs, excluded_pairs=excluded, pooled_recall_at_n=np.asarray(pooled, float),
+                        pooled_recall_at_1pct=float(pooled_one), recall_at_1pct_uncapped=ave_unc,
+                        num_neighbors=K, runs=runs)
