@@ -127,6 +127,8 @@ def embed_clouds(model: torch.nn.Module, clouds: Any, *, batch_size: int,
     """Descriptors of clouds already in memory: a ``(n, N, 3)`` tensor or a
     :class:`~prbench.data.tuples.CloudStore` (optionally only its ``indices``)."""
     dev = _target_device(model, device)
+    if isinstance(clouds, np.ndarray):
+        clouds = torch.from_numpy(clouds)
     if isinstance(clouds, torch.Tensor):
         n = len(clouds) if indices is None else len(indices)
 

@@ -744,10 +744,10 @@ class _Engine:
 
     def batch_clouds(self, tuples: list[QueryTuple], store: CloudStore, rotate: bool) -> torch.Tensor:
         idx = np.concatenate([t.indices() for t in tuples])
-        clouds = store.get(idx)
+        clouds = store.get_array(idx)
         if rotate:
             clouds = rotate_z(clouds, random_angles(self.sampler, len(clouds)))
-        return clouds.to(self.device, non_blocking=True)
+        return torch.from_numpy(clouds).to(self.device, non_blocking=True)
 
     def refresh_miner(self) -> None:
         t0 = time.perf_counter()

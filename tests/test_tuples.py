@@ -113,6 +113,9 @@ def test_rotation_about_z_is_pc_times_r():
     # angle 30°: (2, 0, 1) @ R = (2 cos, -2 sin, 1) = (sqrt 3, -1, 1)
     out = rotate_z(torch.tensor([[[2.0, 0, 1]]]), [math.pi / 6])
     assert torch.allclose(out, torch.tensor([[[math.sqrt(3), -1.0, 1.0]]]), atol=1e-6)
+    # the loader's numpy path gives the same
+    arr = rotate_z(pc.numpy(), [math.pi / 2])
+    assert arr.dtype == np.float32 and np.allclose(arr, [[[0, -1, 0], [1, 0, 0], [0.5, -0.5, 2]]], atol=1e-6)
 
 
 def test_rotation_angles_are_uniform_in_plus_minus_90_degrees():

@@ -95,14 +95,14 @@ class _FileClouds(torch.utils.data.Dataset):
 
 def load_clouds(data_root: str | os.PathLike, files: Sequence[str], num_points: int, *,
                 workers: int | None = None, progress: bool = True,
-                desc: str = "loading clouds") -> torch.Tensor:
+                desc: str = "loading clouds") -> np.ndarray:
     """The clouds of ``files`` (relative to ``data_root``) as one ``(n, num_points, 3)`` float32
-    tensor, read in parallel by ``workers`` loader processes (default: :func:`default_workers`)."""
+    array, read in parallel by ``workers`` loader processes (default: :func:`default_workers`)."""
     from tqdm.auto import tqdm
 
     root = Path(data_root)
     paths = [root / f for f in files]
-    out = torch.empty((len(paths), num_points, 3), dtype=torch.float32)
+    out = np.empty((len(paths), num_points, 3), dtype=np.float32)
     if not paths:
         return out
     workers = default_workers() if workers is None else workers
@@ -114,7 +114,7 @@ def load_clouds(data_root: str | os.PathLike, files: Sequence[str], num_points: 
     with tqdm(total=len(paths), desc=desc, unit="cloud", disable=not progress_enabled(progress),
               leave=False) as bar:
         for block in loader:
-            out[done:done + len(block)] = block
+            out[done:done + len(block)] = block.numpy()
             done += len(block)
             bar.update(len(block))
     return out
@@ -125,7 +125,10 @@ class CloudStore:
 
     Held in memory when they fit (``preload``: default when the estimate is below
     ``PRBENCH_CLOUD_CACHE_GB``, 16 GB unless set), else read from disk on demand. The in-memory
-    path makes a training step's data a tensor gather: the loader never starves the model.
+    path makes a training step's data one numpy gather (a memcpy, well under a millisecond for a
+    44-cloud PointNetVLAD batch): the loader never starves the model. numpy rather than torch
+    indexing because torch's intra-op threads cost more than they save on such small copies when
+    the cores are busy.
     """
 
     def __init__(self, data_root: str | os.PathLike, files: Sequence[str], num_points: int, *,
@@ -138,7 +141,7 @@ class CloudStore:
         if preload is None:
             budget = float(os.environ.get("PRBENCH_CLOUD_CACHE_GB", "16")) * 1e9
             preload = self.nbytes <= budget
-        self.clouds: torch.Tensor | None = None
+        self.clouds: np.ndarray | None = None
         if preload:
             self.clouds = load_clouds(self.data_root, self.files, self.num_points, workers=workers,
                                       progress=progress, desc=desc)
@@ -151,11 +154,14 @@ class CloudStore:
 
     def get(self, indices: Iterable[int]) -> torch.Tensor:
         """``(len(indices), num_points, 3)`` float32 clouds."""
+        return torch.from_numpy(self.get_array(indices))
+
+    def get_array(self, indices: Iterable[int]) -> np.ndarray:
+        """Like :meth:`get`, as a numpy array."""
         idx = np.asarray(list(indices) if not isinstance(indices, np.ndarray) else indices, dtype=np.int64)
         if self.clouds is not None:
-            return self.clouds[torch.from_numpy(idx)]
-        return torch.from_numpy(np.stack([load_cloud(self.data_root / self.files[k], self.num_points)
-                                          for k in idx]))
+            return self.clouds[idx]
+        return np.stack([load_cloud(self.data_root / self.files[k], self.num_points) for k in idx])
 
 
 # -- augmentation --------------------------------------------------------------------------------
@@ -174,8 +180,15 @@ def rotation_matrices(angles: np.ndarray | Sequence[float]) -> torch.Tensor:
     return torch.stack(rows, -2).to(torch.float32)
 
 
-def rotate_z(clouds: torch.Tensor, angles: np.ndarray | Sequence[float]) -> torch.Tensor:
-    """Each cloud ``(K, N, 3)`` rotated about z as ``pc @ R(angle)`` (row vectors, as the official code)."""
+def rotate_z(clouds: torch.Tensor | np.ndarray, angles: np.ndarray | Sequence[float]):
+    """Each cloud ``(K, N, 3)`` rotated about z as ``pc @ R(angle)`` (row vectors, as the official
+    code); a numpy array stays a numpy array (the loader's path), a tensor a tensor."""
+    if isinstance(clouds, np.ndarray):
+        a = np.asarray(angles, dtype=np.float64)
+        c, s = np.cos(a), np.sin(a)
+        r = np.zeros((len(a), 3, 3), dtype=clouds.dtype)
+        r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+        return np.matmul(clouds, r)
     return torch.bmm(clouds, rotation_matrices(angles).to(clouds.device, clouds.dtype))
 
 
