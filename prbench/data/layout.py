@@ -130,7 +130,7 @@ def parse_locations(data: bytes, where: str):
         warnings.simplefilter("always")
         try:
             df = pd.read_csv(io.BytesIO(data), dtype={"timestamp": str}, index_col=False,
-                             keep_default_na=False, na_values=["nan", "NaN", "NAN", "-nan"])
+                             keep_default_na=False, na_values=["", "nan", "NaN", "NAN", "-nan"])
         except Exception as e:  # pandas' ParserError / UnicodeDecodeError / ...
             msg = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
             return None, [f"{where}: not a readable CSV ({msg})"]
