@@ -82,7 +82,8 @@ def build_tree(path: str | os.PathLike, *, oxford: bool = True,
     if oxford:
         for r, run in enumerate(oxford_runs if oxford_runs is not None else OXFORD_RUNS):
             base = root / "oxford" / run
-            shift = 0.0 if r == 0 else float(np.round(rng.uniform(0, 5), 6))
+            # every third run is a partial run further north, mostly inside the box
+            shift = 0.0 if r == 0 else float(np.round(rng.uniform(0, 5), 6)) + (60.0 if r % 3 == 1 else 0.0)
             lateral = 0.0 if r == 0 else float(np.round(rng.normal(0, 2.0), 6))
             t0 = 1400000000000000 + r * 10_000_000_000
             # training: 10 m apart from 80 m south of p1's box edge to 10 m inside it
