@@ -30,7 +30,10 @@
   a process group the caller initialised) the model is wrapped in DistributedDataParallel (gloo on
   CPU, NCCL on CUDA): rank r takes batches r, r + W, ... of the epoch, so one step consumes
   W · B_q tuples (the effective batch grows with the world size W); a batch skipped on one rank is
-  skipped on all; each rank's BatchNorm sees its own clouds.
+  skipped on all; each rank's BatchNorm normalises its own clouds, and the running statistics of
+  rank 0 are broadcast before every step, every mining refresh and every checkpoint (DDP's
+  ``broadcast_buffers``, done by the engine so the chunked path gets it too), so the replicas stay
+  identical; a checkpoint records each replica's weight digest.
 * **Determinism.** Seeded (python, numpy, torch); on the CPU the same seed on the same machine
   gives the same weights, and a resumed run gives bit for bit the weights of an uninterrupted one.
 * **Checkpoints** (``out_dir/checkpoints/step-*.ckpt``) at every epoch's end, every
@@ -76,6 +79,7 @@ __all__ = [
     "train", "TrainResult", "Recipe", "load_checkpoint", "read_checkpoint", "save_checkpoint",
     "latest_checkpoint", "learning_rate", "bn_decay", "TrainingDiverged", "TrainingInterrupted",
     "CheckpointError", "CHECKPOINT_FORMAT", "train_step", "split_descriptors", "model_hash",
+    "weights_digest",
 ]
 
 log = logging.getLogger("prbench.train")
@@ -200,6 +204,16 @@ def bn_decay(recipe: Recipe, step: int) -> float:
     """``min(clip, 1 − init · rate^floor(step · B_q / step_size))`` (the TF ``get_bn_decay``)."""
     exponent = (step * recipe.queries_per_batch) // recipe.bn_step
     return min(recipe.bn_clip, 1.0 - recipe.bn_init * recipe.bn_rate ** exponent)
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """SHA-256 of a model's parameters and buffers (names, dtypes, shapes and bytes)."""
+    h = hashlib.sha256()
+    for name, t in model.state_dict().items():
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
 
 
 def model_hash(card_data: dict) -> str:
@@ -465,6 +479,22 @@ class _Dist:
         assert len(out) == total
         return out
 
+    def broadcast_buffers(self, model: torch.nn.Module) -> None:
+        """Every rank takes rank 0's buffers (BatchNorm running statistics), one collective per dtype."""
+        if not self.enabled:
+            return
+        from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
+
+        groups: dict = {}
+        for b in model.buffers():
+            groups.setdefault(b.dtype, []).append(b)
+        for bufs in groups.values():
+            flat = _flatten_dense_tensors([b.detach() for b in bufs])
+            self.dist.broadcast(flat, src=0)
+            with torch.no_grad():
+                for b, v in zip(bufs, _unflatten_dense_tensors(flat, bufs)):
+                    b.copy_(v)
+
     def close(self) -> None:
         if self.owns and self.dist.is_initialized():
             self.dist.destroy_process_group()
@@ -601,7 +631,9 @@ class _Engine:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
             ids = [self.device.index] if self.device.type == "cuda" else None
-            self.model = DDP(self.raw_model, device_ids=ids)
+            # buffers are broadcast by the engine at the start of every step (both the plain and
+            # the chunked path) and before every checkpoint, so the replicas stay identical
+            self.model = DDP(self.raw_model, device_ids=ids, broadcast_buffers=False)
         else:
             self.model = self.raw_model
         params = [p for p in self.raw_model.parameters() if p.requires_grad]
@@ -676,7 +708,10 @@ class _Engine:
 
     # -- checkpoints ----------------------------------------------------------------------------
     def checkpoint(self) -> Path:
+        self.dist.broadcast_buffers(self.raw_model)
         rng = self.dist.gather_objects(_rng_states(self.device, self.sampler))
+        # every rank's weights must be the same under DDP: record each replica's digest
+        digests = self.dist.gather_objects(weights_digest(self.raw_model))
         path = self.ckpt_dir / f"step-{self.step:09d}.ckpt"
         if self.rank0:
             payload = {
@@ -690,7 +725,7 @@ class _Engine:
                 "miner": self.miner.state_dict() if hasattr(self.miner, "state_dict") else {},
                 "epoch": self.epoch, "iteration": self.iteration, "step": self.step,
                 "history": self.history, "validation": self.validation, "epoch_stats": self.stats,
-                "complete": self.complete, "rng": rng, "saved_at": time.time(),
+                "complete": self.complete, "rng": rng, "replica_digests": digests, "saved_at": time.time(),
             }
             save_checkpoint(path, payload)
             for old in _checkpoint_files(self.ckpt_dir)[_KEEP:]:
@@ -751,6 +786,7 @@ class _Engine:
 
     def refresh_miner(self) -> None:
         t0 = time.perf_counter()
+        self.dist.broadcast_buffers(self.raw_model)
         shards = np.array_split(np.arange(len(self.store)), self.dist.world)
         mine = embed_clouds(self.raw_model, self.store, batch_size=self.recipe.eval_batch_size,
                             device=self.device, indices=shards[self.dist.rank],
@@ -820,6 +856,7 @@ class _Engine:
                 while self.iteration < per_epoch:
                     i = self.iteration
                     t0 = time.perf_counter()
+                    self.dist.broadcast_buffers(self.raw_model)  # replicas identical before any use
                     tuples = self.sample_batch(batches[i])
                     faulty = isinstance(tuples, str)
                     if self.dist.sum([1.0 if faulty else 0.0], self.device)[0] > 0:
