@@ -1,0 +1,43 @@
+# Synthetic stand-in for the Residential Area (R.A.) (`prbench synth`, prbench/data/synthetic/):
+# procedural residential streets (rows of detached houses of a few repeated designs behind front
+# gardens, hedges, fences, walls, street trees and bushes) driven 5 times over three months of
+# fictional dates (2087) with a spinning 16-beam scanner, in its own local frame (northing
+# ~3.54e5, easting ~1.52e5). Same folders, CSVs, radii and protocol roles as residential.yaml.
+#
+# Sizes (`prbench synth --size`, the `profiles` below; the tree records its size in
+# benchmark_datasets/prbench_synthetic.json, see prbench.data.synthetic.tree_size): full has
+# residential_run1..5, cpu keeps run1..4, smoke run1..3 (the first n).
+name: synth-ra
+aliases: [synthetic-residential]
+title: Synthetic Residential Area (houses and gardens)
+base: _synthetic.yaml
+twin_of: residential
+folder: inhouse_datasets
+official_name: residential
+run_pattern: '^residential_run\d+$'
+official_run_count: 5
+submaps:
+  train: {folder: pointcloud_25m_10, csv: pointcloud_centroids_10.csv}
+  test: {folder: pointcloud_25m_25, csv: pointcloud_centroids_25.csv}
+runs:
+  train: [residential_run1, residential_run2, residential_run3, residential_run4, residential_run5]
+  test: [residential_run1, residential_run2, residential_run3, residential_run4, residential_run5]
+test_region:
+  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 40 % (smoke), 30 %
+  # (cpu) and 27 % (full) of the test submaps are queries (tests/test_synth_cards.py checks it)
+  centres:
+    - [352962.919609, 151622.321737]
+    - [353023.900565, 151197.877734]
+    - [353555.237586, 151923.505917]
+profiles:
+  full: {}
+  cpu:
+    official_run_count: 4
+    runs:
+      train: [residential_run1, residential_run2, residential_run3, residential_run4]
+      test: [residential_run1, residential_run2, residential_run3, residential_run4]
+  smoke:
+    official_run_count: 3
+    runs:
+      train: [residential_run1, residential_run2, residential_run3]
+      test: [residential_run1, residential_run2, residential_run3]

@@ -1,0 +1,44 @@
+# Synthetic stand-in for the University Sector (U.S.) (`prbench synth`, prbench/data/synthetic/):
+# a procedural campus (large faculty buildings set back behind lawns, groups of trees, parking
+# lots, two lanes per direction) driven 5 times over three months of fictional dates (2087) with a
+# spinning 16-beam scanner, in its own local frame (northing ~3.70e5, easting ~1.34e5; the three
+# in-house worlds are more than 10 km apart, so the refine protocol's single KD-tree never mixes
+# them). Same folders, CSVs, radii and protocol roles as university.yaml.
+#
+# Sizes (`prbench synth --size`, the `profiles` below; the tree records its size in
+# benchmark_datasets/prbench_synthetic.json, see prbench.data.synthetic.tree_size): full has
+# university_run1..5, cpu keeps run1..4, smoke run1..3 (the first n).
+name: synth-us
+aliases: [synthetic-university]
+title: Synthetic University Sector (campus)
+base: _synthetic.yaml
+twin_of: university
+folder: inhouse_datasets
+official_name: university
+run_pattern: '^university_run\d+$'
+official_run_count: 5
+submaps:
+  train: {folder: pointcloud_25m_10, csv: pointcloud_centroids_10.csv}
+  test: {folder: pointcloud_25m_25, csv: pointcloud_centroids_25.csv}
+runs:
+  train: [university_run1, university_run2, university_run3, university_run4, university_run5]
+  test: [university_run1, university_run2, university_run3, university_run4, university_run5]
+test_region:
+  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 40 % (smoke), 30 %
+  # (cpu) and 27 % (full) of the test submaps are queries (tests/test_synth_cards.py checks it)
+  centres:
+    - [370252.650059, 133489.005137]
+    - [370868.877954, 133528.949849]
+    - [370113.288589, 133138.347863]
+profiles:
+  full: {}
+  cpu:
+    official_run_count: 4
+    runs:
+      train: [university_run1, university_run2, university_run3, university_run4]
+      test: [university_run1, university_run2, university_run3, university_run4]
+  smoke:
+    official_run_count: 3
+    runs:
+      train: [university_run1, university_run2, university_run3]
+      test: [university_run1, university_run2, university_run3]

@@ -1,0 +1,537 @@
+"""Procedural worlds: one per synthetic set, with the character of its real twin.
+
+A world is a street grid (irregular spacings, jittered intersections, rotated) with one long route
+through it, and solid primitives along the streets near the route: buildings of varied footprint
+and height (with roof steps, bays, wings, towers), walls, fences and hedges, trees (porous crowns
+whose foliage follows the seasons), poles, lamps and signs, parking slots, and construction sites
+whose state depends on the date. The street grid and the route are fixed per set (they do not
+depend on the user's seed) so that the dataset cards can name test boxes on the route; everything
+placed along the streets depends on the seed.
+
+Per run (:func:`scene_for_run`), the world is seen at the run's date: construction sites in their
+state at that date, foliage density and crown size by season, and dynamic objects drawn afresh
+(parked cars in some of the slots, moving cars in the other lane, pedestrians on the pavements).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import DEG, norm2, resample_polyline, sincos
+from .sensor import Primitives
+
+__all__ = ["Style", "Layout", "World", "build_layout", "build_world", "scene_for_run", "leaf_factor",
+           "day_number"]
+
+
+@dataclass(frozen=True)
+class Style:
+    """What the streets of one world look like (all lengths in metres)."""
+
+    block: tuple[float, float]          # spacing of the street grid
+    jitter: float                       # displacement of intersections
+    road_half: tuple[float, float]      # half width of the carriageway
+    sidewalk: float
+    lot_weights: dict                   # relative frequency of lot kinds along a street side
+    width: tuple[float, float]          # building frontage
+    depth: tuple[float, float]
+    height: tuple[float, float]         # building height (skewed towards the low end)
+    setback: tuple[float, float]
+    spacing: tuple[float, float]        # gap between neighbouring buildings
+    tree_every: float                   # mean distance between street trees (0: none)
+    pole_every: float                   # mean distance between lamp posts
+    park_occupancy: float               # share of parking slots holding a car in a run
+    parking: bool = True                # kerb-side parking along the streets
+    tower: float = 0.0                  # probability that a building carries a tower (business)
+    tower_height: tuple[float, float] = (40.0, 120.0)
+    house: bool = False                 # residential houses with stepped roofs, garages, fences
+    evergreen: float = 0.25             # share of evergreen trees (no seasonal change)
+    pedestrians_per_km: float = 20.0
+    traffic_per_km: float = 6.0
+    repeat: float = 0.2                 # share of buildings copied from a street side's templates
+    tree_jitter: float = 0.5            # street trees every tree_every * (1 +- tree_jitter)
+    lanes: int = 1                      # lanes per direction (a run keeps to one of them)
+
+
+STYLES = {
+    # a historical city centre: continuous facades of 3-6 storeys close to the pavement, narrow
+    # gaps, shop awnings and bays, few trees, lamp posts and signs, cars parked along the kerbs
+    "oxford": Style(block=(60, 130), jitter=8, road_half=(4.5, 6.5), sidewalk=2.5,
+                    lot_weights={"building": 0.82, "gap": 0.07, "park": 0.05, "wall": 0.06},
+                    width=(6, 22), depth=(10, 20), height=(7, 22), setback=(0.0, 1.5),
+                    spacing=(0.0, 1.5), tree_every=45, pole_every=28, park_occupancy=0.5,
+                    pedestrians_per_km=40, traffic_per_km=8, repeat=0.2),
+    # a campus: large faculty buildings set back behind lawns, groups of trees, parking lots
+    "university": Style(block=(120, 220), jitter=15, road_half=(5.0, 7.0), sidewalk=3.0,
+                        lot_weights={"building": 0.45, "gap": 0.15, "park": 0.28, "parking": 0.12},
+                        width=(25, 70), depth=(15, 35), height=(8, 26), setback=(8, 22),
+                        spacing=(4, 20), tree_every=18, pole_every=32, park_occupancy=0.55,
+                        parking=False, pedestrians_per_km=30, traffic_per_km=4, repeat=0.4,
+                        lanes=2),
+    # residential streets: detached houses behind front gardens, hedges, fences and walls, many
+    # trees and bushes, cars on driveways and along the kerb
+    "residential": Style(block=(70, 120), jitter=10, road_half=(3.5, 5.5), sidewalk=2.0,
+                         lot_weights={"building": 0.86, "park": 0.08, "gap": 0.06},
+                         width=(8, 14), depth=(8, 12), height=(5.0, 8.5), setback=(4, 9),
+                         spacing=(2, 6), tree_every=14, pole_every=35, park_occupancy=0.4,
+                         house=True, evergreen=0.3, pedestrians_per_km=10, traffic_per_km=3,
+                         repeat=0.8, tree_jitter=0.1),
+    # a business district: podiums with tall towers, wide avenues, plazas, poles, few trees
+    "business": Style(block=(80, 150), jitter=4, road_half=(6.0, 9.0), sidewalk=4.0,
+                      lot_weights={"building": 0.78, "plaza": 0.12, "gap": 0.05, "parking": 0.05},
+                      width=(20, 50), depth=(18, 32), height=(8, 20), setback=(1, 6),
+                      spacing=(0, 8), tree_every=40, pole_every=22, park_occupancy=0.3,
+                      tower=0.7, tower_height=(40, 150), pedestrians_per_km=50, traffic_per_km=12,
+                      parking=False, repeat=0.4, lanes=2),
+}
+
+
+def day_number(when: _dt.datetime) -> float:
+    """Days since 2000-01-01 (float), the time axis of construction sites."""
+    delta = when - _dt.datetime(2000, 1, 1)
+    return delta.days + delta.seconds / 86400.0
+
+
+def leaf_factor(when: _dt.datetime) -> float:
+    """Foliage in [0, 1]: 1 at the height of summer (mid July), 0 in mid January."""
+    doy = when.timetuple().tm_yday
+    _, c = sincos(2.0 * np.pi * (doy - 196) / 365.25)
+    return float(0.5 + 0.5 * c)
+
+
+# -- the street grid and the route (fixed per set) ------------------------------------------------
+
+@dataclass
+class Layout:
+    """Street grid and route of a world, in the world's metric frame (x east, y north, metres)."""
+
+    nodes: np.ndarray        # (nx, ny, 2) intersection positions
+    edges: list              # [(i, j, i2, j2, road_half)] streets near the route
+    route_nodes: list        # [(i, j)] the route, intersection by intersection
+    route: np.ndarray        # (m, 2) the route's centre line as a polyline
+    route_edges: set         # frozensets {(i, j), (i2, j2)} of the route's streets
+
+    @property
+    def route_length(self) -> float:
+        return float(norm2(self.route[1:] - self.route[:-1]).sum())
+
+
+def build_layout(style: Style, length: float, layout_seed: int, rotation_deg: float) -> Layout:
+    """A street grid and a self-avoiding route of at least ``length`` metres through it."""
+    rng = np.random.default_rng([layout_seed, 1])
+    mean_block = 0.5 * (style.block[0] + style.block[1])
+    n = int(np.ceil(np.sqrt(length / mean_block) * 2.2)) + 4
+    xs = np.concatenate([[0.0], np.cumsum(rng.uniform(*style.block, n - 1))])
+    ys = np.concatenate([[0.0], np.cumsum(rng.uniform(*style.block, n - 1))])
+    xs -= xs[n // 2]
+    ys -= ys[n // 2]
+    nodes = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+    nodes = nodes + rng.uniform(-style.jitter, style.jitter, nodes.shape)
+    s, c = sincos(rotation_deg * DEG)
+    nodes = np.stack([nodes[..., 0] * c - nodes[..., 1] * s, nodes[..., 0] * s + nodes[..., 1] * c], -1)
+
+    # a self-avoiding walk (depth-first with backtracking) that prefers going straight on
+    start = (2, 2)
+    path, visited = [start], {start}
+    tried: dict = {start: set()}
+    total = 0.0
+    while total < length:
+        i, j = path[-1]
+        prev = path[-2] if len(path) > 1 else (i - 1, j)
+        options = []
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nb = (i + di, j + dj)
+            if not (0 <= nb[0] < n and 0 <= nb[1] < n) or nb in visited or nb in tried[path[-1]]:
+                continue
+            straight = (i - prev[0], j - prev[1]) == (di, dj)
+            options.append((nb, 2.0 if straight else 1.0))
+        if not options:  # dead end: step back
+            visited.discard(path[-1])
+            gone = path.pop()
+            if not path:
+                raise RuntimeError("route generation failed: grid too small")
+            total -= float(norm2(nodes[gone] - nodes[path[-1]]))
+            tried[path[-1]].add(gone)
+            continue
+        w = np.array([o[1] for o in options])
+        k = int(rng.choice(len(options), p=w / w.sum()))
+        nb = options[k][0]
+        tried[path[-1]].add(nb)
+        tried.setdefault(nb, set())
+        total += float(norm2(nodes[nb] - nodes[path[-1]]))
+        path.append(nb)
+        visited.add(nb)
+    route = np.array([nodes[p] for p in path])
+    route_edges = {frozenset((a, b)) for a, b in zip(path[:-1], path[1:])}
+
+    # every street within reach of the sensor from the route (each with its own width)
+    dense, _ = resample_polyline(route, 20.0)
+    cand = [(i, j, i + di, j + dj) for i in range(n) for j in range(n)
+            for di, dj in ((1, 0), (0, 1)) if i + di < n and j + dj < n]
+    widths = rng.uniform(*style.road_half, len(cand))
+    near = _near_route([(nodes[i, j], nodes[i2, j2]) for i, j, i2, j2 in cand], dense, 140.0)
+    edges = [(*e, float(w)) for e, w, k in zip(cand, widths, near) if k]
+    return Layout(nodes, edges, path, route, route_edges)
+
+
+# -- the world ------------------------------------------------------------------------------------
+
+@dataclass
+class World:
+    """Static primitives with their validity in time, plus what dynamic objects need."""
+
+    layout: Layout
+    style: Style
+    prims: Primitives
+    # validity [from, to) in day numbers per primitive, parallel to prims.boxes/.cylinders/.ellipsoids
+    box_days: np.ndarray
+    cyl_days: np.ndarray
+    ell_days: np.ndarray
+    evergreen: np.ndarray          # per ellipsoid: True = no seasonal change
+    slots: np.ndarray              # (n, 4) parking slots: x, y, ux, uy
+    kerbs: list = field(default_factory=list)   # [(a, b, road_half, sidewalk)] of route streets
+    footprints: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # for previews
+    sites: int = 0                 # construction sites
+
+
+class _Builder:
+    """Accumulates primitives with validity intervals."""
+
+    ALWAYS = (-1e9, 1e9)
+
+    def __init__(self):
+        self.boxes, self.box_days = [], []
+        self.cyls, self.cyl_days = [], []
+        self.ells, self.ell_days, self.ever = [], [], []
+        self.prints = []
+
+    def box(self, cx, cy, ux, uy, hx, hy, z0, z1, days=ALWAYS, footprint=False):
+        self.boxes.append((cx, cy, ux, uy, hx, hy, z0, z1))
+        self.box_days.append(days)
+        if footprint:
+            self.prints.append((cx, cy, ux, uy, hx, hy))
+
+    def cyl(self, cx, cy, r, z0, z1, days=ALWAYS):
+        self.cyls.append((cx, cy, r, z0, z1))
+        self.cyl_days.append(days)
+
+    def ell(self, cx, cy, cz, rxy, rz, density, evergreen, days=ALWAYS):
+        self.ells.append((cx, cy, cz, rxy, rz, density, float(len(self.ells))))
+        self.ell_days.append(days)
+        self.ever.append(evergreen)
+
+    def tree(self, rng, x, y, evergreen_share, scale=1.0):
+        ever = bool(rng.random() < evergreen_share)
+        trunk_h = rng.uniform(1.8, 3.5) * scale
+        self.cyl(x, y, rng.uniform(0.12, 0.3) * scale, 0.0, trunk_h + 1.0)
+        if ever:  # a conifer: narrow and tall, dense all year
+            rxy, rz = rng.uniform(1.2, 2.2) * scale, rng.uniform(3.0, 5.5) * scale
+            self.ell(x, y, trunk_h + rz * 0.9, rxy, rz, rng.uniform(0.6, 0.8), True)
+        else:
+            rxy, rz = rng.uniform(2.0, 4.2) * scale, rng.uniform(1.8, 3.5) * scale
+            self.ell(x, y, trunk_h + rz * 0.8, rxy, rz, rng.uniform(0.5, 0.75), False)
+            if rng.random() < 0.5:  # a second clump breaks the symmetry of the crown
+                ox, oy = rng.uniform(-1, 1, 2) * rxy * 0.6
+                self.ell(x + ox, y + oy, trunk_h + rz * 1.3, rxy * 0.65, rz * 0.7,
+                         rng.uniform(0.5, 0.75), False)
+
+
+def _frame(a: np.ndarray, b: np.ndarray):
+    d = b - a
+    length = float(norm2(d))
+    u = d / length
+    return u, np.array([-u[1], u[0]]), length
+
+
+def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback, offset, days,
+              height=None):
+    """One building whose street face is ``offset + setback`` from the street's centre line."""
+    ux, uy = float(u[0]), float(u[1])
+    h = height if height is not None else _skewed(rng, style.height)
+    front = offset + setback
+    c = p0 + u * (w / 2) + nrm * side * (front + dep / 2)
+    if style.house:
+        wall = h * rng.uniform(0.55, 0.7)
+        B.box(c[0], c[1], ux, uy, w / 2, dep / 2, 0.0, wall, days, footprint=True)
+        # a stepped roof: two ever narrower slabs along the ridge
+        B.box(c[0], c[1], ux, uy, w / 2 - 0.3, dep * 0.32, wall, wall + (h - wall) * 0.6, days)
+        B.box(c[0], c[1], ux, uy, w / 2 - 0.6, dep * 0.12, wall + (h - wall) * 0.6, h, days)
+        if rng.random() < 0.4:  # a garage beside the house
+            g = p0 + u * (w + 2.0) + nrm * side * (front + 3.0)
+            B.box(g[0], g[1], ux, uy, 1.6, 3.0, 0.0, 2.8, days, footprint=True)
+        return
+    B.box(c[0], c[1], ux, uy, w / 2, dep / 2, 0.0, h, days, footprint=True)
+    if style.tower and rng.random() < style.tower:
+        tw, td = w * rng.uniform(0.5, 0.85), dep * rng.uniform(0.5, 0.85)
+        th = _skewed(rng, style.tower_height)
+        tc = c + u * rng.uniform(-1, 1) * (w - tw) / 2 + nrm * side * rng.uniform(0, 1) * (dep - td) / 2
+        B.box(tc[0], tc[1], ux, uy, tw / 2, td / 2, h, h + th, days)
+    elif rng.random() < 0.35:  # a roof storey set back from the facade
+        inset = rng.uniform(1.0, 2.5)
+        if w > 2 * inset + 2 and dep > 2 * inset + 2:
+            B.box(c[0], c[1], ux, uy, w / 2 - inset, dep / 2 - inset, h, h + rng.uniform(2.5, 4.5), days)
+    if w > 30 and rng.random() < 0.5:  # a wing behind (campus)
+        ww = w * rng.uniform(0.3, 0.5)
+        wc = p0 + u * rng.uniform(ww / 2, w - ww / 2) + nrm * side * (front + dep + 8)
+        B.box(wc[0], wc[1], ux, uy, ww / 2, 8.0, 0.0, h * rng.uniform(0.6, 1.0), days)
+    if rng.random() < 0.3 and w > 6:  # a bay window or a porch on the street face
+        bw = rng.uniform(2.0, 4.0)
+        bc = p0 + u * rng.uniform(bw / 2, w - bw / 2) + nrm * side * (front - 0.4)
+        B.box(bc[0], bc[1], ux, uy, bw / 2, 0.4, rng.uniform(0.5, 3.0), rng.uniform(4.0, min(h, 9.0)), days)
+    if rng.random() < 0.25 and setback < 1.0:  # a shop awning over the pavement
+        aw = rng.uniform(3.0, min(w, 10.0))
+        ac = p0 + u * rng.uniform(aw / 2, w - aw / 2 + 1e-9) + nrm * side * (front - 0.8)
+        B.box(ac[0], ac[1], ux, uy, aw / 2, 0.8, 2.6, 3.0, days)
+
+
+def _near_route(segments, dense: np.ndarray, radius: float) -> np.ndarray:
+    """Which segments ``[(a, b)]`` come within ``radius`` of the sampled route ``dense``."""
+    ab = np.array([(a, b) for a, b in segments])                       # (n, 2, 2)
+    t = np.linspace(0.0, 1.0, 5)[None, :, None]
+    pts = ab[:, None, 0] + (ab[:, None, 1] - ab[:, None, 0]) * t     # (n, 5, 2)
+    best = np.full(len(segments), np.inf)
+    for k in range(0, len(dense), 256):
+        d = dense[k:k + 256]
+        d2 = ((pts[:, :, None, :] - d[None, None, :, :]) ** 2).sum(-1)
+        best = np.minimum(best, d2.min(axis=(1, 2)))
+    return best <= radius * radius
+
+
+def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tuple[float, float],
+                construction_per_km: float, route_length: float | None = None) -> World:
+    """Fill the streets of ``layout`` with objects (depends on ``seed``).
+
+    Only streets within sensor reach of the first ``route_length`` metres of the route are
+    filled. Each street draws from its own seed, so a shorter route sees exactly the same world
+    as a longer one where they overlap.
+    """
+    B = _Builder()
+    if route_length is not None:
+        dense, t = resample_polyline(layout.route, 20.0)
+        dense = dense[t <= route_length + 60.0]
+        nodes = layout.nodes
+        keep = _near_route([(nodes[e[0], e[1]], nodes[e[2], e[3]]) for e in layout.edges], dense, 140.0)
+        edges = [e for e, k in zip(layout.edges, keep) if k]
+    else:
+        edges = layout.edges
+    # construction: each building lot on the route becomes a site with this probability
+    lots_per_km = 2.0 * 1000.0 / (0.5 * (style.width[0] + style.width[1] + style.spacing[0] + style.spacing[1]))
+    p_site = min(1.0, construction_per_km / (lots_per_km * style.lot_weights.get("building", 1.0)))
+    sites = []
+    slots, kerbs = [], []
+    kinds = list(style.lot_weights)
+    weights = np.array([style.lot_weights[k] for k in kinds], dtype=np.float64)
+    weights /= weights.sum()
+    clear_end = style.road_half[1] + style.sidewalk + 1.0
+    nodes = layout.nodes
+    for (i, j, i2, j2, road_half) in edges:
+        rng = np.random.default_rng([seed, set_id, 2, i, j, i2, j2])
+        a, b = nodes[i, j], nodes[i2, j2]
+        u, nrm, length = _frame(a, b)
+        on_route = frozenset(((i, j), (i2, j2))) in layout.route_edges
+        if on_route:
+            kerbs.append((a, b, road_half, style.sidewalk))
+        # the most a lot may reach back from the street: half the block
+        reach = 0.5 * style.block[0] - road_half - style.sidewalk - 1.0
+        offset = road_half + style.sidewalk
+        for side in (1.0, -1.0):
+            s = clear_end
+            # repeated designs (terraces, estates, office modules) make places look alike
+            templates = []
+            for _ in range(2):
+                setback = rng.uniform(*style.setback)
+                templates.append((rng.uniform(*style.width), setback,
+                                  min(rng.uniform(*style.depth), max(4.0, reach - setback)),
+                                  _skewed(rng, style.height), int(rng.integers(0, 2**62))))
+            while s < length - clear_end - 2.0:
+                kind = kinds[int(rng.choice(len(kinds), p=weights))]
+                room = length - clear_end - s
+                p0 = a + u * s
+                if kind == "building":
+                    if rng.random() < style.repeat:  # a copy of one of this side's designs
+                        w, setback, dep, h, sub = templates[int(rng.integers(len(templates)))]
+                        if w > room:
+                            break
+                        b_rng = np.random.default_rng(sub)
+                    else:
+                        w = min(rng.uniform(*style.width), room)
+                        setback = rng.uniform(*style.setback)
+                        dep = min(rng.uniform(*style.depth), max(4.0, reach - setback))
+                        h, b_rng = _skewed(rng, style.height), rng
+                    if w < max(4.0, style.width[0] * 0.5):
+                        break
+                    b0 = len(B.boxes)
+                    _building(B, b_rng, style, p0, u, nrm, side, w, dep, setback, offset, B.ALWAYS, height=h)
+                    if on_route and rng.random() < p_site:
+                        sites.append((p0.copy(), u, nrm, side, w, dep, setback, offset, b0, len(B.boxes),
+                                      rng.random(), rng.random(), int(rng.integers(0, 2**62))))
+                    if style.house:  # a copied design comes with the same garden
+                        _garden(B, b_rng, style, p0, u, nrm, side, w, setback, offset)
+                    s += w + rng.uniform(*style.spacing)
+                elif kind in ("park", "plaza"):
+                    w = min(rng.uniform(15, 40), room)
+                    n_trees = int(w / (6 if kind == "park" else 12)) + 1
+                    for _ in range(n_trees):
+                        q = p0 + u * rng.uniform(0, w) + nrm * side * (offset + rng.uniform(2, min(18, reach)))
+                        B.tree(rng, q[0], q[1], style.evergreen, scale=1.0 if kind == "park" else 0.7)
+                    if kind == "plaza":  # planters and benches
+                        for _ in range(int(w / 6)):
+                            q = p0 + u * rng.uniform(0, w) + nrm * side * (offset + rng.uniform(1, 10))
+                            B.box(q[0], q[1], float(u[0]), float(u[1]), rng.uniform(0.6, 2.0), 0.6, 0.0,
+                                  rng.uniform(0.8, 1.2))
+                    s += w
+                elif kind == "wall":
+                    w = min(rng.uniform(6, 20), room)
+                    c = p0 + u * (w / 2) + nrm * side * (offset + 0.3)
+                    B.box(c[0], c[1], float(u[0]), float(u[1]), w / 2, 0.25, 0.0, rng.uniform(1.8, 3.5))
+                    s += w
+                elif kind == "parking":
+                    w = min(rng.uniform(25, 50), room)
+                    depth0 = offset + rng.uniform(3, 6)
+                    for row in range(2):
+                        for k in range(int(w / 2.7)):
+                            q = p0 + u * (1.35 + 2.7 * k) + nrm * side * (depth0 + 2.5 + row * 6.0)
+                            slots.append((q[0], q[1], float(nrm[0]), float(nrm[1])))
+                    s += w
+                else:  # an empty gap: a lawn, a yard, an alley
+                    s += min(rng.uniform(3, 15), room)
+            # street furniture along the kerb and the pavement
+            t = rng.uniform(0, style.pole_every)
+            while t < length:
+                q = a + u * t + nrm * side * (road_half + 0.4)
+                hgt = rng.uniform(6.0, 9.0)
+                B.cyl(q[0], q[1], 0.1, 0.0, hgt)
+                head = q - nrm * side * 0.9
+                B.box(head[0], head[1], float(nrm[0]), float(nrm[1]), 0.9, 0.15, hgt - 0.25, hgt)
+                if rng.random() < 0.3:  # a traffic sign on its own post
+                    r = q + u * rng.uniform(2, 5)
+                    B.cyl(r[0], r[1], 0.05, 0.0, 2.6)
+                    B.box(r[0], r[1], float(nrm[0]), float(nrm[1]), 0.05, 0.35, 2.0, 2.7)
+                t += style.pole_every * rng.uniform(0.7, 1.3)
+            if style.tree_every > 0:
+                t = rng.uniform(0, style.tree_every)
+                while t < length:
+                    q = a + u * t + nrm * side * (road_half + style.sidewalk * 0.55)
+                    B.tree(rng, q[0], q[1], style.evergreen, scale=0.8)
+                    t += style.tree_every * rng.uniform(1.0 - style.tree_jitter, 1.0 + style.tree_jitter)
+            if style.parking and road_half >= 5.0:
+                t = clear_end + rng.uniform(0, 3)
+                while t < length - clear_end:
+                    q = a + u * t + nrm * side * (road_half - 1.0)
+                    slots.append((q[0], q[1], float(u[0]), float(u[1])))
+                    t += rng.uniform(5.8, 6.8)
+
+    # construction sites: a building on the route is torn down and replaced during the runs
+    span = days[1] - days[0]
+    torn_down = []
+    for p0, u, nrm, side, w, dep, setback, offset, b0, b1, r0, r1, sub in sites:
+        rng = np.random.default_rng([seed, set_id, 4, sub])
+        d0 = days[0] + (-0.2 + 0.9 * r0) * span
+        d1 = d0 + (0.2 + 0.25 * r1) * span
+        torn_down.append((b0, b1, d0))
+        ux, uy = float(u[0]), float(u[1])
+        # fences, site containers and a crane while it is built
+        fc = p0 + u * (w / 2) + nrm * side * (offset + 0.3)
+        B.box(fc[0], fc[1], ux, uy, w / 2, 0.1, 0.0, 2.0, (d0, d1))
+        for _ in range(int(rng.integers(1, 4))):
+            q = p0 + u * rng.uniform(2, max(2.5, w - 2)) + nrm * side * (offset + setback + rng.uniform(2, dep))
+            B.box(q[0], q[1], ux, uy, 3.0, 1.2, 0.0, 2.6, (d0, d1))
+        crane = p0 + u * (w / 2) + nrm * side * (offset + setback + dep / 2)
+        B.box(crane[0], crane[1], ux, uy, 0.8, 0.8, 0.0, rng.uniform(25, 45), (d0, d1))
+        # and a new building afterwards, of another height
+        _building(B, rng, style, p0, u, nrm, side, w, dep, setback * 0.5, offset, (d1, 1e9),
+                  height=_skewed(rng, style.height))
+
+    prims = Primitives(np.array(B.boxes), np.array(B.cyls), np.array(B.ells))
+    box_days = np.array(B.box_days, dtype=np.float64).reshape(-1, 2)
+    for b0, b1, d0 in torn_down:  # the old building stands until its site opens
+        box_days[b0:b1, 1] = d0
+    return World(layout, style, prims, box_days,
+                 np.array(B.cyl_days, dtype=np.float64).reshape(-1, 2),
+                 np.array(B.ell_days, dtype=np.float64).reshape(-1, 2),
+                 np.array(B.ever, dtype=bool), np.array(slots, dtype=np.float64).reshape(-1, 4),
+                 kerbs, np.array(B.prints, dtype=np.float64).reshape(-1, 6), len(torn_down))
+
+
+def _skewed(rng, lo_hi) -> float:
+    """A value in [lo, hi], low values more frequent (u**2; no transcendental functions)."""
+    u = rng.random()
+    return float(lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u * u)
+
+
+def _garden(B: _Builder, rng, style: Style, p0, u, nrm, side, w, setback, offset):
+    """Front garden of a house: a hedge, fence or wall along the pavement, trees and bushes, and
+    a driveway slot for a car."""
+    ux, uy = float(u[0]), float(u[1])
+    kind = rng.choice(["hedge", "fence", "wall", "none"], p=[0.4, 0.25, 0.15, 0.2])
+    gate = rng.uniform(2.5, 3.5)
+    if kind != "none":
+        fw = max(0.5, w - gate)
+        c = p0 + u * (gate + fw / 2) + nrm * side * (offset + 0.2)
+        hgt = {"hedge": rng.uniform(1.0, 1.8), "fence": rng.uniform(0.9, 1.3), "wall": rng.uniform(0.8, 1.5)}[kind]
+        B.box(c[0], c[1], ux, uy, fw / 2, 0.35 if kind == "hedge" else 0.1, 0.0, hgt)
+    if rng.random() < 0.6:
+        q = p0 + u * rng.uniform(1, w) + nrm * side * (offset + setback * rng.uniform(0.3, 0.8))
+        B.tree(rng, q[0], q[1], style.evergreen, scale=rng.uniform(0.6, 1.0))
+    for _ in range(int(rng.integers(0, 3))):
+        q = p0 + u * rng.uniform(gate, w) + nrm * side * (offset + rng.uniform(0.8, max(1.0, setback - 0.5)))
+        r = rng.uniform(0.5, 1.1)
+        B.ell(q[0], q[1], r * 0.8, r, r * 0.8, rng.uniform(0.6, 0.85), bool(rng.random() < 0.5))
+    # a driveway
+    return gate
+
+
+def scene_for_run(world: World, when: _dt.datetime, rng: np.random.Generator, *, seasonal: float,
+                  dynamic: float, route_span: tuple[float, float] | None = None) -> Primitives:
+    """The primitives one run sees: the world at ``when`` plus this run's dynamic objects."""
+    day = day_number(when)
+    P = world.prims
+    keep_b = (world.box_days[:, 0] <= day) & (day < world.box_days[:, 1])
+    keep_c = (world.cyl_days[:, 0] <= day) & (day < world.cyl_days[:, 1])
+    keep_e = (world.ell_days[:, 0] <= day) & (day < world.ell_days[:, 1])
+    ells = P.ellipsoids[keep_e].copy()
+    # foliage: leafless deciduous crowns are sparser and a little smaller
+    bare = seasonal * (1.0 - leaf_factor(when))
+    deciduous = ~world.evergreen[keep_e]
+    ells[deciduous, 5] *= 1.0 - 0.75 * bare
+    ells[deciduous, 3] *= 1.0 - 0.2 * bare
+    ells[deciduous, 4] *= 1.0 - 0.2 * bare
+
+    boxes = [P.boxes[keep_b]]
+    cyls = [P.cylinders[keep_c]]
+    # parked cars: each slot holds a car with some probability, never quite where it was
+    slots = world.slots
+    occ = rng.random(len(slots)) < min(0.95, world.style.park_occupancy * dynamic)
+    cars = [_car(rng, s[0], s[1], s[2], s[3]) for s in slots[occ]]
+    # traffic in the other lane and pedestrians on the pavement, along the route's streets
+    for a, b, road_half, sidewalk in world.kerbs:
+        u = (b - a) / float(norm2(b - a))
+        nrm = np.array([-u[1], u[0]])
+        length = float(norm2(b - a))
+        for _ in range(int(rng.poisson(world.style.traffic_per_km * dynamic * length / 1000.0))):
+            q = a + u * rng.uniform(0, length) - nrm * road_half * 0.45
+            cars.append(_car(rng, q[0], q[1], float(u[0]), float(u[1])))
+        for _ in range(int(rng.poisson(world.style.pedestrians_per_km * dynamic * length / 1000.0))):
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            q = a + u * rng.uniform(0, length) + nrm * side * (road_half + rng.uniform(0.3, sidewalk))
+            cyls.append(np.array([[q[0], q[1], rng.uniform(0.2, 0.3), 0.0, rng.uniform(1.55, 1.95)]]))
+    if cars:
+        boxes.append(np.concatenate(cars))
+    return Primitives(np.concatenate(boxes), np.concatenate(cyls), ells)
+
+
+def _car(rng, x, y, ux, uy) -> np.ndarray:
+    """A car (body and cabin) or a van, along the direction (ux, uy), slightly displaced."""
+    s, c = sincos(rng.uniform(-4, 4) * DEG)
+    ux, uy = ux * c - uy * s, ux * s + uy * c
+    x, y = x + ux * rng.uniform(-0.6, 0.6), y + uy * rng.uniform(-0.6, 0.6)
+    if rng.random() < 0.15:  # a van
+        L, W, H = rng.uniform(4.8, 6.0), rng.uniform(1.9, 2.1), rng.uniform(2.1, 2.6)
+        return np.array([[x, y, ux, uy, L / 2, W / 2, 0.3, H]])
+    L, W, H = rng.uniform(3.8, 5.0), rng.uniform(1.7, 1.9), rng.uniform(1.4, 1.6)
+    body = [x, y, ux, uy, L / 2, W / 2, 0.25, 0.95]
+    cab = [x - ux * 0.2, y - uy * 0.2, ux, uy, L * 0.3, W / 2 - 0.08, 0.95, H]
+    return np.array([body, cab])
