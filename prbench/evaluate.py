@@ -21,6 +21,7 @@ instead of sorting the 25 nearest.
 
 from __future__ import annotations
 
+import itertools
 import logging
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -173,11 +174,10 @@ def _neighbour_csr(query_sets, lens_q: list[int], lens_db: list[int]):
                     lists.append(())
     if problems:
         raise DataError(problems, what="the evaluation inputs")
-    lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    lens = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
     ptr = np.zeros(len(lists) + 1, dtype=np.int64)
     np.cumsum(lens, out=ptr[1:])
-    idx = (np.fromiter((j for x in lists for j in x), dtype=np.int64, count=int(ptr[-1]))
-           if ptr[-1] else np.zeros(0, np.int64))
+    idx = np.array(list(itertools.chain.from_iterable(lists)), dtype=np.int64) if ptr[-1] else np.zeros(0, np.int64)
     offsets = np.zeros(R + 1, dtype=np.int64)
     np.cumsum(lens_q, out=offsets[1:])
     return offsets, ptr, idx
@@ -226,14 +226,26 @@ def _first_true_rank(Q, Q32, qnorm, D, rows, starts, cnt, idx):
     c_lo = np.count_nonzero(score < lo[:, None], axis=1)
     c_hi = np.count_nonzero(score <= hi[:, None], axis=1)
     rank = c_lo.astype(np.int64)
-    # a band holding more than that neighbour: order the band by exact (float64) keys
-    for r in np.flatnonzero(c_hi - c_lo > 1):
-        band = np.flatnonzero((score[r] >= lo[r]) & (score[r] <= hi[r]))
-        keys = _exact_keys(D, dn, np.broadcast_to(Q[rows[r]], (len(band), d)), band)
-        is_true = np.isin(band, tj[row_start[r]:row_start[r] + cnt[r]])
-        t = np.lexsort((band[is_true], keys[is_true]))[0]
-        best[r], kmin = band[is_true][t], keys[is_true][t]
-        rank[r] += int(np.count_nonzero((keys < kmin) | ((keys == kmin) & (band < best[r]))))
+    # rows whose band holds more than that neighbour: order their bands by exact (float64) keys
+    need = np.flatnonzero(c_hi - c_lo > 1)
+    if need.size:
+        sub = score[need]
+        br, bj = np.nonzero((sub >= lo[need, None]) & (sub <= hi[need, None]))
+        keys = _exact_keys(D, dn, Q[rows[need[br]]], bj)
+        truth = np.zeros((len(need), L), dtype=bool)
+        tc = cnt[need]
+        tsel = np.repeat(row_start[need] - np.concatenate(([0], np.cumsum(tc)[:-1])), tc) + np.arange(tc.sum())
+        truth[np.repeat(np.arange(len(need)), tc), tj[tsel]] = True
+        is_true = truth[br, bj]
+        t = np.flatnonzero(is_true)
+        order = t[np.lexsort((bj[t], keys[t], br[t]))]
+        first = order[np.concatenate(([True], np.diff(br[order]) != 0))]  # one per band row
+        kmin = np.empty(len(need))
+        jmin = np.empty(len(need), dtype=np.int64)
+        kmin[br[first]], jmin[br[first]] = keys[first], bj[first]
+        before = (keys < kmin[br]) | ((keys == kmin[br]) & (bj < jmin[br]))
+        rank[need] += np.bincount(br[before], minlength=len(need))
+        best[need] = jmin
     return rank, best
 
 

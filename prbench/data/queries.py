@@ -773,6 +773,33 @@ def input_hash(report, proto: Mapping | None, datasets: Sequence[str], kind: str
                            for t in report.tables.get((d, "train"), [])]})
 
 
+def _manifest_entry(obj, kind: str, name: str) -> dict:
+    entry = {"kind": kind, "name": name, "data_hash": obj.data_hash}
+    if isinstance(obj, TrainingSet):
+        entry.update(queries=len(obj), positives=int(obj._pos_idx.size))
+    else:
+        entry.update(runs=obj.runs, database=sum(map(len, obj.database_files)), queries=obj.num_queries,
+                     pairs=obj.num_pairs)
+    return entry
+
+
+def build_sets(report, protos: Sequence[Mapping], train_of: Mapping[str, Sequence[str]], eval_names: Sequence[str]):
+    """Yield ``(kind, name, set, official file names)`` for every set ``prepare`` writes, from a
+    validated tree: each protocol's training set (and its own validation set), then each dataset's
+    evaluation set. Everything ``prepare`` computes, without the file I/O."""
+    for p in protos:
+        official = p.get("official_files") or {}
+        yield ("training", p["name"], build_training_set(report, p, train_of[p["name"]], "training"),
+               (official.get("train") or f"training_queries_{p['name']}.pickle",))
+        if (p.get("validation") or p["name"]) == p["name"]:
+            yield ("validation", p["name"], build_training_set(report, p, train_of[p["name"]], "validation"),
+                   (official.get("validation") or f"test_queries_{p['name']}.pickle",))
+    for d in eval_names:
+        oname = report.cards[d].get("official_name") or d
+        yield ("evaluation", d, build_evaluation_set(report, d),
+               (f"{oname}_evaluation_database.pickle", f"{oname}_evaluation_query.pickle"))
+
+
 def prepare(data_root, out_dir, *, protocols: Sequence[str] | str = ("baseline", "refine"),
             datasets: Sequence[str] | str | None = None, fmt: str = "prbench", synthetic: bool = False,
             size: str = "cpu", seed: int = 0, progress: bool = True, check_points: bool = True,
@@ -823,40 +850,20 @@ def prepare(data_root, out_dir, *, protocols: Sequence[str] | str = ("baseline",
                            stamp_dir=_default_cache() / "verified", progress=progress)
     rng = np.random.default_rng(shuffle_seed)
     written: dict[str, dict] = {}
-
-    def record(path: Path, obj, kind: str, name: str):
-        entry = {"kind": kind, "name": name, "data_hash": obj.data_hash}
+    for kind, name, obj, official_names in build_sets(report, protos, train_of, eval_names):
         if isinstance(obj, TrainingSet):
-            entry.update(queries=len(obj), positives=int(obj._pos_idx.size))
-        else:
-            entry.update(runs=obj.runs, database=sum(map(len, obj.database_files)),
-                         queries=obj.num_queries, pairs=obj.num_pairs)
-        written[path.name] = entry
-
-    for p in protos:
-        official = p.get("official_files") or {}
-        ts = build_training_set(report, p, train_of[p["name"]], "training")
-        sets = [("training", ts, official.get("train") or f"training_queries_{p['name']}.pickle")]
-        if (p.get("validation") or p["name"]) == p["name"]:
-            vs = build_training_set(report, p, train_of[p["name"]], "validation")
-            sets.append(("validation", vs, official.get("validation") or f"test_queries_{p['name']}.pickle"))
-        for kind, obj, official_name in sets:
             if fmt == "official":
-                path = write_official_training(obj, out / official_name, rng=rng, progress=progress)
+                path = write_official_training(obj, out / official_names[0], rng=rng, progress=progress)
             else:
-                path = obj.save(out / f"{kind}_{p['name']}.npz")
-            record(path, obj, kind, p["name"])
-    for d in eval_names:
-        es = build_evaluation_set(report, d)
-        card = report.cards[d]
-        oname = card.get("official_name") or d
-        if fmt == "official":
-            dbp, qp = write_official_evaluation(es, out / f"{oname}_evaluation_database.pickle",
-                                                out / f"{oname}_evaluation_query.pickle")
-            record(dbp, es, "evaluation_database", d)
-            record(qp, es, "evaluation_query", d)
+                path = obj.save(out / f"{kind}_{name}.npz")
+            written[path.name] = _manifest_entry(obj, kind, name)
+        elif fmt == "official":
+            dbp, qp = write_official_evaluation(obj, out / official_names[0], out / official_names[1])
+            written[dbp.name] = _manifest_entry(obj, "evaluation_database", name)
+            written[qp.name] = _manifest_entry(obj, "evaluation_query", name)
         else:
-            record(es.save(out / f"evaluation_{d}.npz"), es, "evaluation", d)
+            path = obj.save(out / f"evaluation_{name}.npz")
+            written[path.name] = _manifest_entry(obj, "evaluation", name)
     from .. import __version__
 
     manifest = {"prbench": __version__, "format": fmt, "format_version": FORMAT_VERSION,
