@@ -13,6 +13,7 @@ from typing import Iterable
 from ..errors import CardError, UnknownNameError
 
 log = logging.getLogger("prbench.data")
+_logged: set[tuple[str, str]] = set()  # each real -> synthetic mapping is said once
 
 SIZES = ("smoke", "cpu", "full")
 
@@ -82,7 +83,9 @@ def dataset_names(names: str | Iterable[str] | None, *, synthetic: bool) -> list
                 raise CardError(f"dataset {n!r} has no synthetic twin (datasets/{n}.yaml has no 'twin:')",
                                 hint="run it on the real data (without --synthetic)")
             mapped = DATASETS.canonical(twin)
-            log.info("%s -> %s", n, mapped)
+            if (n, mapped) not in _logged:
+                _logged.add((n, mapped))
+                log.info("%s -> %s", n, mapped)
         if mapped not in out:
             out.append(mapped)
     return out
