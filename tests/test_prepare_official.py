@@ -256,3 +256,23 @@ def test_the_cli_writes_both_formats(benchmark_root, tmp_path):
         "test_queries_baseline.pickle", "training_queries_baseline.pickle",
         "university_evaluation_database.pickle", "university_evaluation_query.pickle"]
     assert "training_queries_baseline.pickle" in res.stdout and "wrote 6 files" in res.stdout
+
+
+def test_prepare_on_the_synthetic_smoke_tree(request, tmp_path, monkeypatch):
+    """The same code on the synthetic stand-in: names map to the twins, every set is non-empty."""
+    import pytest
+
+    try:
+        root = request.getfixturevalue("synthetic_smoke_root")
+    except pytest.FixtureLookupError:
+        pytest.skip("the synthetic_smoke_root fixture (tests/fixtures_synth.py) is not in this checkout yet")
+    monkeypatch.setenv("PRBENCH_HOME", str(tmp_path / "home"))
+    out = prepare(root, tmp_path / "o", synthetic=True, fmt="official", progress=False)
+    import json
+
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["synthetic"] and m["datasets"] == ["synth-oxford", "synth-us", "synth-ra", "synth-bd"]
+    for name in ("training_queries_baseline.pickle", "test_queries_baseline.pickle", "training_queries_refine.pickle",
+                 "oxford_evaluation_query.pickle", "business_evaluation_query.pickle"):
+        assert len(load(out / name)) > 0
+    assert all(e["queries"] > 0 for e in m["files"].values())

@@ -9,7 +9,8 @@ DESCRIPTION = """Average recall@N and recall@1% of the PointNetVLAD protocol (or
 queries without a true neighbour skipped, macro average over pairs), plus the pooled-over-queries
 variant and recall@1% without the 25-neighbour cap, clearly named.
 
-Inputs: --query-sets, an official <name>_evaluation_query.pickle; --database-vectors and
+Inputs: --query-sets, an official <name>_evaluation_query.pickle (or prbench prepare's
+evaluation_<dataset>.npz); --database-vectors and
 --query-vectors, pickles (or .npz with arrays run0, run1, ...) holding a list over runs of
 (n, D) descriptor arrays in the order of the query sets.
 
@@ -25,7 +26,8 @@ example:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--query-sets", required=True, metavar="FILE",
-                   help="official <name>_evaluation_query.pickle (read because you name it; a pickle can run code)")
+                   help="official <name>_evaluation_query.pickle (read because you name it; a pickle can run "
+                        "code), or an evaluation_<dataset>.npz written by prbench prepare")
     p.add_argument("--database-vectors", required=True, metavar="FILE",
                    help="pickle (or .npz) of a list over runs of (n, D) database descriptors")
     p.add_argument("--query-vectors", required=True, metavar="FILE",
@@ -70,13 +72,21 @@ def run(args: argparse.Namespace) -> int:
 
     from tabulate import tabulate
 
-    from ..data.queries import _unpickle
+    from ..data.queries import EvaluationSet, _unpickle
     from ..errors import DataError
     from ..evaluate import average_recall
     from ..io import atomic_write_json
 
-    query_sets = _unpickle(Path(args.query_sets), "the query sets")
-    if not isinstance(query_sets, list):
+    if Path(args.query_sets).suffix == ".npz":  # an evaluation set written by prbench prepare
+        from ..data.queries import load_prepared
+
+        query_sets = load_prepared(args.query_sets)
+        if not isinstance(query_sets, EvaluationSet):
+            raise DataError([f"{args.query_sets}: a {query_sets.kind} set, not an evaluation set"],
+                            what="the query sets", hint="pass an evaluation_<dataset>.npz of prbench prepare")
+    else:
+        query_sets = _unpickle(Path(args.query_sets), "the query sets")
+    if not isinstance(query_sets, (list, EvaluationSet)):
         raise DataError([f"{args.query_sets}: expected the official query structure (a list over runs of "
                          f"dicts), got {type(query_sets).__name__}"], what="the query sets")
     database = _load_vectors(args.database_vectors, "the database descriptors")
