@@ -289,3 +289,101 @@ def test_the_cli_resolves_names_first(tmp_path):
     res = run_cli("prepare", "--out", str(tmp_path / "x"), "--format", "pickle", "--data-root", str(tmp_path))
     assert res.returncode == 2 and "unknown format 'pickle'" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+# -- every bad input through the CLI (in-process: fast), exit 2, no traceback, the file named ------
+
+def _stem(root, csv, k=0):
+    return read_locations(root / csv)["timestamp"][k]
+
+
+def _edit_csv(root, csv, fn):
+    lines = (root / csv).read_text().splitlines()
+    fn(lines)
+    replace_bytes(root / csv, ("\n".join(lines) + "\n").encode())
+
+
+def _bad_size(root):
+    s = _stem(root, TEST_CSV, 2)
+    replace_bytes(root / f"oxford/{RUN}/pointcloud_20m/{s}.bin", b"\0" * 1000)
+    return f"{s}.bin (1000 bytes)"
+
+
+def _missing_file(root):
+    s = _stem(root, TRAIN_CSV, 1)
+    (root / f"oxford/{RUN}/pointcloud_20m_10overlap/{s}.bin").unlink()
+    return f"listed in {TRAIN_CSV} are missing: {s}.bin"
+
+
+def _bad_header(root):
+    replace_bytes(root / TEST_CSV, b"stamp,n,e\n1,2,3\n")
+    return f"{TEST_CSV}: header is 'stamp,n,e'"
+
+
+def _nan_coordinates(root):
+    def f(lines):
+        t, n, e = lines[2].split(",")
+        lines[2] = f"{t},nan,{e}"
+    _edit_csv(root, TEST_CSV, f)
+    return f"{TEST_CSV}: northing is NaN, infinite or missing on line 3"
+
+
+def _nan_points(root):
+    s = _stem(root, TEST_CSV, 0)
+    pts = np.zeros((4096, 3))
+    pts[5, 0] = np.inf
+    replace_bytes(root / f"oxford/{RUN}/pointcloud_20m/{s}.bin", pts.tobytes())
+    return f"oxford/{RUN}/pointcloud_20m/: NaN or infinite coordinates in 1 submap(s): {s}.bin"
+
+
+def _duplicates(root):
+    def f(lines):
+        lines[3] = lines[2]
+    _edit_csv(root, TRAIN_CSV, f)
+    return f"{TRAIN_CSV}: duplicate timestamps"
+
+
+def _no_csv(root):
+    (root / TEST_CSV).unlink()
+    return f"{TEST_CSV}: missing (the run folder has no location CSV"
+
+
+def _empty_run(root):
+    replace_bytes(root / TRAIN_CSV, b"timestamp,northing,easting\n")
+    return f"{TRAIN_CSV}: no rows (an empty run"
+
+
+def _missing_run(root):
+    import shutil
+
+    shutil.rmtree(root / "oxford" / OXFORD_TEST_RUNS[-2])
+    return f"named in datasets/oxford.yaml are missing: {OXFORD_TEST_RUNS[-2]}"
+
+
+@pytest.fixture
+def cli(capsys):
+    """Run ``prbench`` in-process; the logging set-up it does is undone afterwards."""
+    from prbench.cli import main
+
+    log = logging.getLogger("prbench")
+    saved = (list(log.handlers), log.level, log.propagate)
+
+    def run(*argv):
+        code = main(list(argv))
+        out = capsys.readouterr()
+        return code, out.out, out.err
+
+    yield run
+    log.handlers[:], log.level, log.propagate = saved[0], saved[1], saved[2]
+
+
+@pytest.mark.parametrize("mutate", [_bad_size, _missing_file, _bad_header, _nan_coordinates, _nan_points,
+                                    _duplicates, _no_csv, _empty_run, _missing_run])
+def test_every_bad_input_through_the_cli(mutate, benchmark_copy, prbench_home, tmp_path, cli):
+    expected = mutate(benchmark_copy)
+    out = tmp_path / "prepared"
+    code, stdout, stderr = cli("prepare", "-q", "--data-root", str(benchmark_copy), "--out", str(out),
+                               "--protocol", "baseline", "--datasets", "oxford")
+    assert code == 2
+    assert expected in stderr and "Traceback" not in stderr and "prbench: error: " in stderr
+    assert not out.exists()
