@@ -534,7 +534,7 @@ def validate_tree(root: str | os.PathLike, datasets, *, check_points: bool = Fal
                 tables.append(RunTable(cname, split, run, sub_rel, csv_rel, stems,
                                        df[["northing", "easting"]].to_numpy(np.float64),
                                        hashlib.sha256(data).hexdigest()))
-    if check_points and not problems and bin_files:
+    if check_points and bin_files:  # the files of the right size, even when others are wrong
         problems.extend(_check_points(root, bin_files, bin_stats,
                                       Path(stamp_dir) if stamp_dir is not None else None, progress))
         report.points_checked = not problems
