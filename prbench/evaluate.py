@@ -291,9 +291,9 @@ def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray]
     lens_db = [len(a) for a in db]
     lens_q = [len(a) for a in qs]
     offsets, ptr, idx = _neighbour_csr(query_sets, lens_q, lens_db)
-    if len(offsets) != R + 1 or offsets[-1] != sum(lens_q) or len(ptr) != offsets[-1] * R + 1:
-        raise DataError([f"the query sets ({len(offsets) - 1} runs, {offsets[-1]} queries) do not match "
-                         f"the query descriptors ({R} runs, {sum(lens_q)} queries)"],
+    if len(offsets) != R + 1 or np.diff(offsets).tolist() != lens_q or len(ptr) != offsets[-1] * R + 1:
+        raise DataError([f"the query sets ({len(offsets) - 1} runs of {np.diff(offsets).tolist()} queries) do "
+                         f"not match the query descriptors ({R} runs of {lens_q})"],
                         what="the evaluation inputs")
     G = int(offsets[-1])
     owner = np.repeat(np.arange(R), lens_q)

@@ -324,3 +324,15 @@ def test_an_evaluation_set_is_accepted_in_place_of_the_official_structure():
     b = average_recall(db, queries, es.query_sets)
     np.testing.assert_array_equal(a.recall_at_n, b.recall_at_n)
     assert a.recall_at_1pct == b.recall_at_1pct and a.runs == ["a", "b", "c"]
+
+
+def test_an_evaluation_set_must_match_the_descriptors_run_by_run():
+    from prbench.data.queries import EvaluationSet, evaluation_neighbours
+
+    coords = [np.array([[0.0, 0], [10, 0], [20, 0]]), np.array([[0.0, 0], [10, 0]])]
+    rows = [np.array([0, 1, 2]), np.array([0, 1])]
+    es = EvaluationSet("hand", ["a", "b"], [["a0", "a1", "a2"], ["b0", "b1"]], coords, rows,
+                       *evaluation_neighbours(coords, rows, 25.0), "h")
+    db = [np.zeros((3, 2)), np.zeros((2, 2))]
+    with pytest.raises(DataError, match=r"2 runs of \[3, 2\] queries\) do not match the query descriptors \(2 runs of \[2, 3\]\)"):
+        average_recall(db, [np.zeros((2, 2)), np.zeros((3, 2))], es)
