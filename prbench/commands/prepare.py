@@ -11,7 +11,7 @@ sets of a PointNetVLAD benchmark tree, exactly as the official generating_querie
 define them, after validating the whole tree (every problem is reported at once).
 
   --format prbench   (default) compact NPZ files, no pickle; negatives implicit as the
-                     complement of the 50 m neighbourhood; read with prbench.data.load_prepared
+                     complement of the 50 m neighbourhood; prbench.data.queries.load_prepared
   --format official  training_queries_baseline.pickle, test_queries_baseline.pickle,
                      training_queries_refine.pickle and
                      {oxford,university,residential,business}_evaluation_{database,query}.pickle
