@@ -5,9 +5,9 @@
 # Test-only like business.yaml: never used for training, no test boxes, so every submap is a
 # query.
 #
-# Sizes (`prbench synth --size`, the `profiles` below; the tree records its size in
-# benchmark_datasets/prbench_synthetic.json, see prbench.data.synthetic.tree_size): full has
-# business_run1..5, cpu keeps run1..4, smoke run1..3 (the first n).
+# Runs: the full size has run1..5; the smaller sizes (`prbench synth --size`) keep the first ones
+# (cpu: run1..4, smoke: run1..3), a prefix of the lists below (the rule
+# prbench.data.layout.card_runs applies to synthetic cards).
 name: synth-bd
 aliases: [synthetic-business]
 title: Synthetic Business District (towers)
@@ -25,15 +25,3 @@ runs:
   test: [business_run1, business_run2, business_run3, business_run4, business_run5]
 test_region:
   centres: []   # no boxes: every submap is a query
-profiles:
-  full: {}
-  cpu:
-    official_run_count: 4
-    runs:
-      train: []
-      test: [business_run1, business_run2, business_run3, business_run4]
-  smoke:
-    official_run_count: 3
-    runs:
-      train: []
-      test: [business_run1, business_run2, business_run3]

@@ -4,15 +4,18 @@
 # with a push-broom scanner, in a UTM-like frame (northing ~5.72e6, easting ~6.12e5) about 13 km
 # from the real Oxford boxes. Same folders, CSVs, radii and protocol roles as oxford.yaml.
 #
-# Sizes (`prbench synth --size`, the `profiles` below; the tree records its size in
-# benchmark_datasets/prbench_synthetic.json, see prbench.data.synthetic.tree_size):
-#   full:  45 runs (12 of them partial), named by date: 2081-03-02-15-14-21 ... 2082-07-31-17-39-38;
-#   cpu:   10 of them, smoke: 4 of them, evenly spread over the schedule: sorted index
-#          round(i * 44 / (n - 1)), i = 0..n-1, so every size keeps the first and the last run.
-# Training, as the official rule "every run but the last in sorted order": every run except the
-# last one, 2082-07-31-17-39-38, at every size. Test runs: full: the runs at the official positions
-# [5, 6, 7, 9, ...] of the sorted 45 (like the real card); cpu: the kept runs at those positions
-# (6 of 10); smoke: all 4.
+# Runs, by name (fictional dates; sorted order = date order). The full size has 45 runs (12 of
+# them partial), 2081-03-02-15-14-21 ... 2082-07-31-17-39-38. Training, as the official rule
+# "every run but the last in sorted order": every run except the last, 2082-07-31-17-39-38.
+# Test: the 23 runs at the official test positions of the sorted 45, listed in an order whose
+# first runs span the seasons, because the smaller sizes (`prbench synth --size`) keep a prefix
+# of this list (the rule prbench.data.layout.card_runs applies to synthetic cards):
+#   smoke: its first 4 (and no other run);
+#   cpu:   its first 6, plus 2081-03-02-15-14-21, 2081-10-27-12-27-12, 2081-12-17-16-37-58 and
+#          2082-03-26-19-24-01 (training only);
+#   full:  all of them.
+# Every size keeps 2082-07-31-17-39-38. No official_test_positions: the positional selection of
+# the official scripts does not apply to this order (nor to the smaller sizes).
 name: synth-oxford
 aliases: [synthetic-oxford]
 title: Synthetic Oxford (city centre)
@@ -28,7 +31,12 @@ submaps:
 runs:
   train: {all_except: [2082-07-31-17-39-38]}
   test:
+    - 2082-07-31-17-39-38
+    - 2081-11-12-09-38-25
+    - 2082-02-14-11-49-16
     - 2081-04-22-10-53-26
+    - 2081-08-08-13-26-26
+    - 2082-05-07-19-26-20
     - 2081-04-29-11-45-10
     - 2081-05-17-14-37-51
     - 2081-06-11-18-16-20
@@ -36,22 +44,16 @@ runs:
     - 2081-06-29-18-19-52
     - 2081-07-09-12-55-16
     - 2081-07-19-09-14-44
-    - 2081-08-08-13-26-26
     - 2081-08-23-11-09-49
     - 2081-08-28-14-51-13
     - 2081-09-09-18-23-49
     - 2081-09-23-16-05-19
     - 2081-10-13-12-33-52
-    - 2081-11-12-09-38-25
     - 2081-11-24-10-46-33
-    - 2082-02-14-11-49-16
     - 2082-03-02-13-08-32
     - 2082-03-10-09-32-30
-    - 2082-05-07-19-26-20
     - 2082-05-23-17-45-51
     - 2082-07-15-14-45-43
-    - 2082-07-31-17-39-38
-  official_test_positions: [5, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 22, 24, 31, 32, 33, 38, 39, 43, 44]
 test_region:
   # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 40 % (smoke), 36 %
   # (cpu) and 27 % (full) of the test submaps are queries (tests/test_synth_cards.py checks it)
@@ -60,25 +62,3 @@ test_region:
     - [5721561.729627, 611848.207867]
     - [5721560.262138, 611537.233156]
     - [5722069.576533, 612315.040378]
-profiles:
-  full: {}
-  cpu:
-    official_run_count: 10
-    runs:
-      test:
-        - 2081-04-22-10-53-26
-        - 2081-06-23-14-33-38
-        - 2081-08-23-11-09-49
-        - 2081-11-24-10-46-33
-        - 2082-05-23-17-45-51
-        - 2082-07-31-17-39-38
-      official_test_positions: [1, 2, 3, 5, 8, 9]
-  smoke:
-    official_run_count: 4
-    runs:
-      test:
-        - 2081-03-02-15-14-21
-        - 2081-08-23-11-09-49
-        - 2082-01-08-10-04-04
-        - 2082-07-31-17-39-38
-      official_test_positions: [0, 1, 2, 3]

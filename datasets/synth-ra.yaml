@@ -4,9 +4,9 @@
 # fictional dates (2087) with a spinning 16-beam scanner, in its own local frame (northing
 # ~3.54e5, easting ~1.52e5). Same folders, CSVs, radii and protocol roles as residential.yaml.
 #
-# Sizes (`prbench synth --size`, the `profiles` below; the tree records its size in
-# benchmark_datasets/prbench_synthetic.json, see prbench.data.synthetic.tree_size): full has
-# residential_run1..5, cpu keeps run1..4, smoke run1..3 (the first n).
+# Runs: the full size has run1..5; the smaller sizes (`prbench synth --size`) keep the first ones
+# (cpu: run1..4, smoke: run1..3), a prefix of the lists below (the rule
+# prbench.data.layout.card_runs applies to synthetic cards).
 name: synth-ra
 aliases: [synthetic-residential]
 title: Synthetic Residential Area (houses and gardens)
@@ -29,15 +29,3 @@ test_region:
     - [352962.919609, 151622.321737]
     - [353023.900565, 151197.877734]
     - [353555.237586, 151923.505917]
-profiles:
-  full: {}
-  cpu:
-    official_run_count: 4
-    runs:
-      train: [residential_run1, residential_run2, residential_run3, residential_run4]
-      test: [residential_run1, residential_run2, residential_run3, residential_run4]
-  smoke:
-    official_run_count: 3
-    runs:
-      train: [residential_run1, residential_run2, residential_run3]
-      test: [residential_run1, residential_run2, residential_run3]

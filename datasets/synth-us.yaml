@@ -5,9 +5,9 @@
 # in-house worlds are more than 10 km apart, so the refine protocol's single KD-tree never mixes
 # them). Same folders, CSVs, radii and protocol roles as university.yaml.
 #
-# Sizes (`prbench synth --size`, the `profiles` below; the tree records its size in
-# benchmark_datasets/prbench_synthetic.json, see prbench.data.synthetic.tree_size): full has
-# university_run1..5, cpu keeps run1..4, smoke run1..3 (the first n).
+# Runs: the full size has run1..5; the smaller sizes (`prbench synth --size`) keep the first ones
+# (cpu: run1..4, smoke: run1..3), a prefix of the lists below (the rule
+# prbench.data.layout.card_runs applies to synthetic cards).
 name: synth-us
 aliases: [synthetic-university]
 title: Synthetic University Sector (campus)
@@ -30,15 +30,3 @@ test_region:
     - [370252.650059, 133489.005137]
     - [370868.877954, 133528.949849]
     - [370113.288589, 133138.347863]
-profiles:
-  full: {}
-  cpu:
-    official_run_count: 4
-    runs:
-      train: [university_run1, university_run2, university_run3, university_run4]
-      test: [university_run1, university_run2, university_run3, university_run4]
-  smoke:
-    official_run_count: 3
-    runs:
-      train: [university_run1, university_run2, university_run3]
-      test: [university_run1, university_run2, university_run3]

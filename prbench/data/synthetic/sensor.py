@@ -102,6 +102,7 @@ class Sensor:
     groups: np.ndarray       # (groups, bundles per group) bundle indices: the coarse culling level
     group_axes: np.ndarray   # (groups, 3)
     group_cos: np.ndarray    # (groups,)
+    plane_normal: np.ndarray | None = None   # all rays in one plane: the coarse level tests it
 
     @property
     def rays_per_frame(self) -> int:
@@ -119,7 +120,7 @@ def _cone(dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return axes, (dirs * axes[..., None, :]).sum(-1).min(axis=-1)
 
 
-def _bundle(name: str, dirs: np.ndarray, group: int, **kw) -> Sensor:
+def _bundle(name: str, dirs: np.ndarray, group: int, plane_normal=None, **kw) -> Sensor:
     """A sensor from ray directions ``(bundles, rays, 3)``; ``group`` consecutive bundles share a
     coarse cone."""
     dirs = dirs / np.sqrt((dirs * dirs).sum(-1))[..., None]
@@ -129,7 +130,8 @@ def _bundle(name: str, dirs: np.ndarray, group: int, **kw) -> Sensor:
     if nb % group:
         groups = np.concatenate([groups, np.arange(nb - group, nb)[None]])
     g_axes, g_cos = _cone(dirs[groups].reshape(len(groups), -1, 3))
-    return Sensor(name, dirs, axes, cos_half, groups=groups, group_axes=g_axes, group_cos=g_cos, **kw)
+    return Sensor(name, dirs, axes, cos_half, groups=groups, group_axes=g_axes, group_cos=g_cos,
+                  plane_normal=plane_normal, **kw)
 
 
 def pushbroom(step_deg: float = 0.5, tilt_deg: float = 10.0, spacing: float = 0.25,
@@ -142,7 +144,9 @@ def pushbroom(step_deg: float = 0.5, tilt_deg: float = 10.0, spacing: float = 0.
     st, ct = sincosd(tilt_deg)
     d = np.stack([cp * st, sp, cp * ct], axis=1)
     n = (len(d) // rays_per_bundle) * rays_per_bundle
-    return _bundle("pushbroom", d[:n].reshape(-1, rays_per_bundle, 3), 5, height=height,
+    # every ray lies in the plane with normal (cos tilt, 0, -sin tilt)
+    return _bundle("pushbroom", d[:n].reshape(-1, rays_per_bundle, 3), 5,
+                   plane_normal=np.array([float(ct), 0.0, -float(st)]), height=height,
                    max_range=max_range, spacing=spacing)
 
 
@@ -259,24 +263,34 @@ def _gather(starts, counts, cols, rows) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _candidates(sph: np.ndarray, sensor: "Sensor", origins: np.ndarray, g_axes: np.ndarray,
-                b_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                b_axes: np.ndarray, normals: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CSR lists of the spheres (rows of ``sph``) that meet each bundle's cone, per (frame,
-    bundle) in row-major order. Two levels: the coarse cones of bundle groups against every
-    sphere, then each bundle's own cone against its group's survivors."""
-    nf, (ng, per) = len(origins), sensor.groups.shape
+    bundle) in row-major order. Two levels: a coarse test against every sphere (the frame's scan
+    plane for a planar sensor, else the cones of groups of bundles), then each bundle's own cone
+    against the survivors."""
+    nf = len(origins)
     nb = sensor.directions.shape[0]
     R = sensor.max_range
-    cg, sg = sensor.group_cos, np.sqrt(np.maximum(0.0, 1.0 - sensor.group_cos ** 2))
-    o = origins[:, None, None, :]
-    ga = g_axes[:, :, None, :]                                     # (nf, ng, 1, 3)
-    m1 = _cone_meets(sph[None, None], o[..., 0], o[..., 1], o[..., 2], ga[..., 0], ga[..., 1],
-                     ga[..., 2], cg[None, :, None], sg[None, :, None], R)
+    if normals is not None:  # planar: the sphere must cut the scan plane within range
+        v = sph[None, :, :3] - origins[:, None, :]
+        across = v[..., 0] * normals[:, None, 0] + v[..., 1] * normals[:, None, 1] + v[..., 2] * normals[:, None, 2]
+        dist = np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+        m1 = (np.abs(across) <= sph[None, :, 3]) & (dist - sph[None, :, 3] <= R)
+        ng = 1
+        group_of = np.zeros(nb, dtype=np.int64)
+    else:
+        ng = len(sensor.groups)
+        cg, sg = sensor.group_cos, np.sqrt(np.maximum(0.0, 1.0 - sensor.group_cos ** 2))
+        o = origins[:, None, None, :]
+        ga = g_axes[:, :, None, :]                                     # (nf, ng, 1, 3)
+        m1 = _cone_meets(sph[None, None], o[..., 0], o[..., 1], o[..., 2], ga[..., 0], ga[..., 1],
+                         ga[..., 2], cg[None, :, None], sg[None, :, None], R)
+        # each bundle inherits its group's list (the last group may overlap another: the first)
+        group_of = np.full(nb, -1)
+        for g in range(ng - 1, -1, -1):
+            group_of[sensor.groups[g]] = g
     st1, n1, col1 = _csr(m1.reshape(nf * ng, -1))
-    # each (frame, bundle) inherits its group's list; bundles may sit in two groups (the last
-    # group can overlap): use the first
-    group_of = np.full(nb, -1)
-    for g in range(ng - 1, -1, -1):
-        group_of[sensor.groups[g]] = g
     rows1 = (np.arange(nf)[:, None] * ng + group_of[None, :]).reshape(-1)    # (nf * nb,)
     cand, valid = _gather(st1, n1, col1, rows1)                    # (nf*nb, K1)
     s2 = sph[cand]                                                 # (nf*nb, K1, 4)
@@ -321,6 +335,7 @@ def cast_frames(prims: Primitives, sensor: Sensor, x: np.ndarray, y: np.ndarray,
 
     axes = rot(sensor.axes)                                            # (nf, nb, 3)
     g_axes = rot(sensor.group_axes)                                    # (nf, ng, 3)
+    normals = None if sensor.plane_normal is None else rot(sensor.plane_normal)   # (nf, 3)
     origins = np.stack([x, y, np.full(nf, sensor.height)], axis=1)
     bundle_origin = np.repeat(origins, nb, axis=0)
     ray_ids = (frame_ids.astype(np.int64)[:, None] * sensor.rays_per_frame
@@ -344,7 +359,7 @@ def cast_frames(prims: Primitives, sensor: Sensor, x: np.ndarray, y: np.ndarray,
         if not len(pool):
             continue
         if cull:
-            starts, counts, cols = _candidates(sph[pool], sensor, origins, g_axes, axes)
+            starts, counts, cols = _candidates(sph[pool], sensor, origins, g_axes, axes, normals)
         else:
             counts = np.full(nf * nb, len(pool))
             starts = np.concatenate([[0], np.cumsum(counts)])

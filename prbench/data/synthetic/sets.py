@@ -14,7 +14,8 @@ import numpy as np
 
 from .geometry import hash_uniform
 
-__all__ = ["SIZES", "SetSpec", "SETS", "RunPlan", "run_plans", "kept_indices"]
+__all__ = ["SIZES", "SetSpec", "SETS", "RunPlan", "run_plans", "kept_indices", "evaluation_runs",
+           "OXFORD_TEST_ORDER", "OXFORD_SIZE_RUNS"]
 
 #: generation sizes, smallest first
 SIZES = ("smoke", "cpu", "full")
@@ -67,19 +68,19 @@ _INHOUSE = dict(folder="inhouse_datasets", sensor="spinning", cover=25.0, train_
 SETS: dict[str, SetSpec] = {s.name: s for s in (
     SetSpec(name="synth-oxford", twin_of="oxford", style="oxford", set_id=1,
             origin=(5722400.0, 612300.0), rotation=17.0, layout_seed=1101,
-            runs={"smoke": 4, "cpu": 10, "full": 45}, route={"smoke": 420.0, "cpu": 2000.0, "full": 7000.0},
+            runs={"smoke": 4, "cpu": 10, "full": 45}, route={"smoke": 380.0, "cpu": 2000.0, "full": 7000.0},
             full_runs=45, first_day=_dt.datetime(2081, 3, 2), **_OXFORD),
     SetSpec(name="synth-us", twin_of="university", style="university", set_id=2, run_prefix="university",
             origin=(371200.0, 134600.0), rotation=-8.0, layout_seed=2202,
-            runs={"smoke": 3, "cpu": 4, "full": 5}, route={"smoke": 320.0, "cpu": 2000.0, "full": 5000.0},
+            runs={"smoke": 3, "cpu": 4, "full": 5}, route={"smoke": 280.0, "cpu": 2000.0, "full": 5000.0},
             full_runs=5, first_day=_dt.datetime(2087, 8, 20), **_INHOUSE),
     SetSpec(name="synth-ra", twin_of="residential", style="residential", set_id=3, run_prefix="residential",
             origin=(353800.0, 151900.0), rotation=31.0, layout_seed=3303,
-            runs={"smoke": 3, "cpu": 4, "full": 5}, route={"smoke": 320.0, "cpu": 1600.0, "full": 4000.0},
+            runs={"smoke": 3, "cpu": 4, "full": 5}, route={"smoke": 280.0, "cpu": 1600.0, "full": 4000.0},
             full_runs=5, first_day=_dt.datetime(2087, 8, 23), speed=(5.0, 9.0), **_INHOUSE),
     SetSpec(name="synth-bd", twin_of="business", style="business", set_id=4, run_prefix="business",
             origin=(378500.0, 146800.0), rotation=4.0, layout_seed=4404,
-            runs={"smoke": 3, "cpu": 4, "full": 5}, route={"smoke": 320.0, "cpu": 2000.0, "full": 5000.0},
+            runs={"smoke": 3, "cpu": 4, "full": 5}, route={"smoke": 280.0, "cpu": 2000.0, "full": 5000.0},
             full_runs=5, first_day=_dt.datetime(2087, 8, 27), **_INHOUSE),
 )}
 
@@ -107,18 +108,34 @@ def _schedule(spec: SetSpec) -> list[_dt.datetime]:
     return out
 
 
-def kept_indices(spec: SetSpec, size: str) -> list[int]:
-    """Which of the full size's runs a size keeps.
+#: Oxford-style sets: the order of the card's ``runs.test`` list (indices into the full size's
+#: sorted runs: the official test positions, the first six reordered so that any prefix spans the
+#: seasons), and the runs each size keeps: a prefix of that list (smoke 4, cpu 6) plus, at the cpu
+#: size, four training-only runs. The last run (44), which the training rule leaves out, is kept by
+#: every size, as in the official ``range(len(all_folders) - 1)``.
+OXFORD_TEST_ORDER = (44, 22, 31, 5, 14, 38, 6, 7, 9, 10, 11, 12, 13, 15, 16, 17, 18, 19, 24, 32, 33, 39, 43)
+OXFORD_SIZE_RUNS = {"smoke": OXFORD_TEST_ORDER[:4], "cpu": OXFORD_TEST_ORDER[:6] + (0, 20, 27, 35),
+                    "full": tuple(range(45))}
 
-    Oxford-style: ``n`` runs evenly spread over the schedule, first and last included (index
-    ``round(i * 44 / (n - 1))``), so every size spans the seasons and keeps the last run (the one
-    the training rule leaves out). In-house: ``run1 .. runN``, the first ``n``.
+
+def kept_indices(spec: SetSpec, size: str) -> list[int]:
+    """Which of the full size's runs (indices in sorted order) a size keeps.
+
+    In-house: ``run1 .. runN``, the first ``n``. Oxford-style: :data:`OXFORD_SIZE_RUNS`. Either way
+    the test runs of a size are a leading prefix of the card's ``runs.test`` list (the rule
+    ``prbench.data.layout.card_runs`` applies to synthetic cards).
     """
-    n = spec.runs[size]
-    if spec.run_prefix is not None or n == spec.full_runs:
-        return list(range(n))
-    last = spec.full_runs - 1
-    return sorted({int(np.rint(i * last / (n - 1))) for i in range(n)})
+    if spec.run_prefix is not None:
+        return list(range(spec.runs[size]))
+    return sorted(OXFORD_SIZE_RUNS[size])
+
+
+def evaluation_runs(spec: SetSpec, size: str) -> list[str]:
+    """The test runs of a size, in the card's order."""
+    plans = {p.index: p.name for p in run_plans(spec, size)}
+    if spec.run_prefix is not None:
+        return [plans[i] for i in sorted(plans)]
+    return [plans[i] for i in OXFORD_TEST_ORDER if i in plans]
 
 
 def run_plans(spec: SetSpec, size: str, partial_runs: float = 0.25) -> list[RunPlan]:
