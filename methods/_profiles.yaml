@@ -1,0 +1,21 @@
+# Profiles of the method cards (owned by the training engine; see prbench/cards.py). A profile
+# scales a run to the hardware through the common model: keys and the train: schedule, never the
+# structure. `paper` is the cards as written.
+#
+# What a profile may change: points per cloud, local feature width, NetVLAD clusters, descriptor
+# size; epochs, training queries per epoch, negatives per tuple, the mining cadence and the
+# validation batches. It never removes or swaps a block, a loss or the schedule's form.
+paper:
+  summary: the method cards as published (4096 points, 1024-d local features, K = 64, D = 256, 20 epochs)
+
+smoke:
+  summary: seconds per method on the smoke tree, for tests and CI (not a result)
+  model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
+  train:
+    epochs: 3
+    max_queries_per_epoch: 24
+    negatives: 4
+    lr: 1.0e-3
+    mining: {start_epoch: 1, refresh_every: 8, refresh_offset: 3, sampled: 64, hard: 2}
+    validation: {every: 0, batches: 2}
+  eval: {batch_size: 64}
