@@ -384,7 +384,7 @@ def _needs(datasets) -> dict[str, tuple[str, ...]]:
     return {str(d): SPLITS for d in datasets}
 
 
-def _sibling_cards(folder: str, sources: set) -> list[dict]:
+def _sibling_cards(folder: str, sources: set, cache: dict) -> list[dict]:
     """Every registered dataset card of one of ``sources`` (real, synthetic) whose runs live in
     ``folder``: a real tree is judged by the real cards, a synthetic one by the synthetic cards."""
     from ..registry import DATASETS
@@ -392,7 +392,9 @@ def _sibling_cards(folder: str, sources: set) -> list[dict]:
     cards = []
     for name in DATASETS.names():
         try:
-            c = dataset_card(name)
+            if name not in cache:
+                cache[name] = dataset_card(name)
+            c = cache[name]
         except PrbenchError:
             continue
         if c.get("folder") == folder and c.get("run_pattern") and c.get("source") in sources:
@@ -538,7 +540,8 @@ def validate_tree(root: str | os.PathLike, datasets, *, check_points: bool = Fal
         problems.extend(_check_points(root, bin_files, bin_stats,
                                       Path(stamp_dir) if stamp_dir is not None else None, progress))
         report.points_checked = not problems
-    report.ignored[:0] = _ignored_entries(root, folders_used, {c.get("source") for c in report.cards.values()})
+    report.ignored[:0] = _ignored_entries(root, folders_used, {c.get("source") for c in report.cards.values()},
+                                          dict(report.cards))
     for w in report.warnings:
         log.warning("warning: %s", w)
     if report.ignored:
@@ -551,7 +554,7 @@ def validate_tree(root: str | os.PathLike, datasets, *, check_points: bool = Fal
     return report
 
 
-def _ignored_entries(root: Path, folders_used: dict[str, set[str]], sources: set) -> list[str]:
+def _ignored_entries(root: Path, folders_used: dict[str, set[str]], sources: set, cache: dict) -> list[str]:
     """Entries of the tree that no dataset card claims, by name."""
     out: list[str] = []
     known_top = {"oxford", "inhouse_datasets"} | set(folders_used)
@@ -560,7 +563,7 @@ def _ignored_entries(root: Path, folders_used: dict[str, set[str]], sources: set
             if e.name not in known_top and not e.name.startswith("."):
                 out.append(f"{e.name}{'/' if e.is_dir() else ''}")
     for folder in folders_used:
-        cards = _sibling_cards(folder, sources)
+        cards = _sibling_cards(folder, sources, cache)
         entries = sorted((e.name, e.is_dir()) for e in os.scandir(root / folder))
         names = [n for n, _ in entries]
         for name, is_dir in entries:
