@@ -55,10 +55,11 @@ runs:
     - 2082-05-23-17-45-51
     - 2082-07-15-14-45-43
 test_region:
-  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 40 % (smoke), 36 %
-  # (cpu) and 27 % (full) of the test submaps are queries (tests/test_synth_cards.py checks it)
+  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 41 % (smoke), 36 %
+  # (cpu) and 29 % (full) of the route,
+  # and so of the test submaps, lie in them (tests/test_synth_cards.py, test_synth_tree.py check it)
   centres:
-    - [5721235.782155, 611858.706711]
-    - [5721561.729627, 611848.207867]
-    - [5721560.262138, 611537.233156]
-    - [5722069.576533, 612315.040378]
+    - [5721185.782155, 611733.706711]
+    - [5721536.729627, 611848.207867]
+    - [5721521.669720, 611531.953190]
+    - [5721863.641833, 611394.508926]

@@ -23,9 +23,10 @@ runs:
   train: [residential_run1, residential_run2, residential_run3, residential_run4, residential_run5]
   test: [residential_run1, residential_run2, residential_run3, residential_run4, residential_run5]
 test_region:
-  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 40 % (smoke), 30 %
-  # (cpu) and 27 % (full) of the test submaps are queries (tests/test_synth_cards.py checks it)
+  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 41 % (smoke), 32 %
+  # (cpu) and 27 % (full) of the route,
+  # and so of the test submaps, lie in them (tests/test_synth_cards.py, test_synth_tree.py check it)
   centres:
-    - [352962.919609, 151622.321737]
-    - [353023.900565, 151197.877734]
-    - [353555.237586, 151923.505917]
+    - [352937.919609, 151672.321737]
+    - [353073.900565, 151172.877734]
+    - [353573.978426, 152054.619665]

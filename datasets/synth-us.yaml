@@ -24,9 +24,10 @@ runs:
   train: [university_run1, university_run2, university_run3, university_run4, university_run5]
   test: [university_run1, university_run2, university_run3, university_run4, university_run5]
 test_region:
-  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 40 % (smoke), 30 %
-  # (cpu) and 27 % (full) of the test submaps are queries (tests/test_synth_cards.py checks it)
+  # 300 m x 300 m boxes (half_width 150) on the route, placed so that about 41 % (smoke), 32 %
+  # (cpu) and 27 % (full) of the route,
+  # and so of the test submaps, lie in them (tests/test_synth_cards.py, test_synth_tree.py check it)
   centres:
-    - [370252.650059, 133489.005137]
-    - [370868.877954, 133528.949849]
-    - [370113.288589, 133138.347863]
+    - [370248.463241, 133478.785416]
+    - [370923.636998, 133434.855821]
+    - [370127.732816, 133117.622659]
