@@ -25,7 +25,7 @@ examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..data.synthetic import KNOBS
+    from ..data.synthetic.knobs import KNOBS
 
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write benchmark_datasets/ into")
     p.add_argument("--size", default="cpu", help="smoke, cpu (default) or full")

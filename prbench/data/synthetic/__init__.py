@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from ...errors import PrbenchError, UnknownNameError
-from .sets import SETS, SIZES, run_plans
+from .knobs import KNOBS, SIZES
 
 __all__ = ["SIZES", "SETS", "KNOBS", "GENERATOR_VERSION", "MANIFEST", "generate", "ensure_tree",
            "tree_info", "tree_size", "knob_defaults", "default_workers"]
@@ -38,22 +38,12 @@ GENERATOR_VERSION = 1
 #: the file, at the root of a generated benchmark_datasets folder, that records how it was made
 MANIFEST = ".prbench_synthetic.json"
 
-#: difficulty knobs: name -> (default, help). Defaults are first choices measured with a
-#: hand-crafted descriptor (see the README); the calibration against trained networks is to do.
-KNOBS: dict[str, tuple[float, str]] = {
-    "sensor_noise": (0.03, "std of the range noise of every return, metres (LMS-151 / HDL class)"),
-    "dropout": (0.02, "share of returns lost at random"),
-    "pose_error": (0.8, "std of the slowly varying error of the estimated position, metres "
-                        "(misaligns the scans of a submap and moves its CSV location)"),
-    "heading_error": (1.0, "std of the slowly varying error of the estimated heading, degrees"),
-    "lateral_offset": (1.0, "std of each run's offset from the lane centre, metres"),
-    "heading_offset": (2.5, "std of the vehicle's heading wander about the lane direction, degrees"),
-    "dynamic": (1.0, "density of dynamic objects (parked cars, traffic, pedestrians); 0: none"),
-    "seasonal": (1.0, "strength of the seasonal change of foliage; 0: none, 1: leafless in winter"),
-    "construction": (0.5, "construction sites per km of route (torn down and rebuilt over the runs)"),
-    "partial_runs": (0.25, "share of the Oxford-style runs covering only part of the route "
-                           "(not at the smoke size)"),
-}
+def __getattr__(name: str):
+    if name == "SETS":  # the set specifications import numpy: load them on first use
+        from .sets import SETS
+
+        return SETS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def knob_defaults() -> dict[str, float]:
@@ -111,6 +101,7 @@ def _layout(name: str):
     """The street grid and route of a set (fixed; cached per process)."""
     cached = _LAYOUTS.get(name)
     if cached is None:
+        from .sets import SETS
         from .world import STYLES, build_layout
 
         spec = SETS[name]
@@ -123,7 +114,7 @@ _LAYOUTS: dict = {}
 
 
 def _world(name: str, size: str, seed: int, knobs: dict):
-    from .sets import run_plans as _plans
+    from .sets import SETS, run_plans as _plans
     from .world import STYLES, build_world, day_number
 
     spec = SETS[name]
@@ -135,6 +126,7 @@ def _world(name: str, size: str, seed: int, knobs: dict):
 
 def _jobs(out_root: Path, size: str, seed: int, knobs: dict, sets: Iterable[str]):
     from .pipeline import RunJob
+    from .sets import SETS, run_plans
 
     jobs = []
     for name in sets:
@@ -146,6 +138,7 @@ def _jobs(out_root: Path, size: str, seed: int, knobs: dict, sets: Iterable[str]
 
 def _manifest(size: str, seed: int, knobs: dict, stats: dict) -> dict:
     from ... import __version__
+    from .sets import SETS
 
     sets = {}
     for name, runs in stats.items():
@@ -177,6 +170,7 @@ def generate(out_dir: str | os.PathLike, size: str = "cpu", seed: int = 0, *, pr
     unless ``overwrite``.
     """
     from ...io import atomic_directory, atomic_write_json
+    from .sets import SETS
 
     seed = _check_size_seed(size, seed)
     knobs = _check_knobs(knobs)
@@ -201,6 +195,8 @@ def generate(out_dir: str | os.PathLike, size: str = "cpu", seed: int = 0, *, pr
 
 
 def _unknown_set(name: str):
+    from .sets import SETS
+
     raise UnknownNameError("synthetic set", name, SETS)
 
 

@@ -13,13 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import hash_uniform
+from .knobs import SIZES
 
 __all__ = ["SIZES", "SetSpec", "SETS", "RunPlan", "run_plans", "kept_indices", "evaluation_runs",
            "OXFORD_TEST_ORDER", "OXFORD_SIZE_RUNS"]
-
-#: generation sizes, smallest first
-SIZES = ("smoke", "cpu", "full")
-
 
 @dataclass(frozen=True)
 class SetSpec:
