@@ -190,10 +190,11 @@ def _exact_keys(D, dn, Qrows, js):
     return dn[js] - 2.0 * np.einsum("ij,ij->i", Qrows, D[js])
 
 
-def _first_true_rank(Q, Q32, qnorm, D, rows, starts, cnt, idx):
+def _first_true_rank(Q, score, local, qnorm, D, dn, rows, starts, cnt, idx):
     """For each query row ``rows[r]``: the rank, in retrieval order (ascending Euclidean distance,
     ties to the lower database index), of its first true neighbour in database ``D``, and that
-    neighbour's index. ``starts``/``cnt`` locate the query's true-neighbour list in ``idx``.
+    neighbour's index. ``starts``/``cnt`` locate the query's true-neighbour list in ``idx``;
+    row ``local[r]`` of ``score`` holds its float32 keys against ``D`` (``dn``: its squared norms).
 
     The ranking key of database row j is ``|d_j|^2 - 2 q.d_j`` (the squared distance less the
     query's constant). One float32 matrix product ranks everything; a rigorous bound on its
@@ -207,29 +208,30 @@ def _first_true_rank(Q, Q32, qnorm, D, rows, starts, cnt, idx):
     row_start = np.concatenate(([0], np.cumsum(cnt)[:-1]))
     tj = idx[np.repeat(starts - row_start, cnt) + np.arange(cnt.sum())].astype(np.int64)
     tr = np.repeat(np.arange(nr), cnt)
-    dn = np.einsum("ij,ij->i", D, D)
     # error bound of a float32 key (dot products of length d: gamma_d; inputs rounded to float32)
     d = D.shape[1]
     gamma = d * _U32 / (1 - d * _U32)
     dmax = float(np.sqrt(dn.max()))
     eps = 2.0 * ((gamma + 2 * _U32) * (dmax * dmax + 2.0 * qnorm[rows] * dmax) + 4 * _U32 * qnorm[rows] * dmax)
-    score = Q32[rows] @ (-2.0 * D.astype(np.float32)).T
-    score += dn.astype(np.float32)[None, :]
     # the true neighbour with the smallest float32 key; the exact first one is within eps of it
-    tv = score[tr, tj]
+    tv = score[local[tr], tj]
     approx_min = np.minimum.reduceat(tv, row_start)
     at_min = np.flatnonzero(tv == approx_min[tr])
     best = tj[at_min[np.unique(tr[at_min], return_index=True)[1]]]
-    # keys surely before it (< min - 2 eps), and keys float32 cannot order against it
-    lo = np.nextafter((approx_min - 2.0 * eps).astype(np.float32), np.float32(-np.inf))
-    hi = np.nextafter((approx_min + 2.0 * eps).astype(np.float32), np.float32(np.inf))
-    c_lo = np.count_nonzero(score < lo[:, None], axis=1)
-    c_hi = np.count_nonzero(score <= hi[:, None], axis=1)
+    # keys surely before it (< min - 2 eps), and keys float32 cannot order against it; rows of
+    # ``score`` that are not asked about get empty bounds
+    lo = np.full(len(score), -np.inf, np.float32)
+    hi = np.full(len(score), -np.inf, np.float32)
+    lo[local] = np.nextafter((approx_min - 2.0 * eps).astype(np.float32), np.float32(-np.inf))
+    hi[local] = np.nextafter((approx_min + 2.0 * eps).astype(np.float32), np.float32(np.inf))
+    c_lo = np.count_nonzero(score < lo[:, None], axis=1)[local]
+    c_hi = np.count_nonzero(score <= hi[:, None], axis=1)[local]
+    lo, hi = lo[local], hi[local]
     rank = c_lo.astype(np.int64)
     # rows whose band holds more than that neighbour: order their bands by exact (float64) keys
     need = np.flatnonzero(c_hi - c_lo > 1)
     if need.size:
-        sub = score[need]
+        sub = score[local[need]]
         br, bj = np.nonzero((sub >= lo[need, None]) & (sub <= hi[need, None]))
         keys = _exact_keys(D, dn, Q[rows[need[br]]], bj)
         truth = np.zeros((len(need), L), dtype=bool)
@@ -314,13 +316,36 @@ def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray]
 
     pairs: list[PairRecall] = []
     excluded: list[tuple[int, int]] = []
+    # float32 keys of every query against every database row, one matrix product per block of
+    # queries (one large product keeps both cores busy even on a loaded machine)
+    D64 = [a.astype(np.float64) for a in db]
+    dn64 = [np.einsum("ij,ij->i", a, a) for a in D64]
+    db_off = np.concatenate(([0], np.cumsum(lens_db))).astype(np.int64)
+    neg2 = np.concatenate([(-2.0 * a).astype(np.float32) for a in D64]) if db_off[-1] else np.zeros((0, Q.shape[1]), np.float32)
+    dn32 = np.concatenate(dn64).astype(np.float32) if db_off[-1] else np.zeros(0, np.float32)
+    rows_of = [np.flatnonzero((owner != m) & (all_slots_len[:, m] > 0)) for m in range(R)]  # evaluated queries
+    rank_of = [np.zeros(len(r), np.int64) for r in rows_of]
+    best_of = [np.zeros(len(r), np.int64) for r in rows_of]
+    block = max(1, min(G, (1 << 23) // max(int(db_off[-1]), 1)))  # 32 MiB of keys at a time
+    for g0 in range(0, G, block):
+        g1 = min(G, g0 + block)
+        S = Q32[g0:g1] @ neg2.T
+        S += dn32[None, :]
+        for m in range(R):
+            r = rows_of[m]
+            a, b = np.searchsorted(r, g0), np.searchsorted(r, g1)
+            if a == b or lens_db[m] == 0:
+                continue
+            rows = r[a:b]
+            rank_of[m][a:b], best_of[m][a:b] = _first_true_rank(
+                Q, S[:, db_off[m]:db_off[m + 1]], rows - g0, qnorm, D64[m], dn64[m], rows, ptr[rows * R + m],
+                all_slots_len[rows, m], idx)
+
     for m in range(R):
         L = lens_db[m]
-        D = db[m].astype(np.float64)
-        lens_m = all_slots_len[:, m]
-        rows = np.flatnonzero((owner != m) & (lens_m > 0))  # only the queries that are evaluated
+        D = D64[m]
+        rows, rank, best = rows_of[m], rank_of[m], best_of[m]
         threshold = one_percent_threshold(L)
-        rank, best = _first_true_rank(Q, Q32, qnorm, D, rows, ptr[rows * R + m], lens_m[rows], idx)
         k_ret = min(K, L)  # the official code retrieves 25 (fewer only if the run is smaller)
         hit = rank < k_ret
         one_pct = rank < min(threshold, k_ret)  # indices[0:threshold] of the retrieved
