@@ -12,11 +12,12 @@ Beside the official figures: ``pooled_recall_at_n`` / ``pooled_recall_at_1pct`` 
 evaluated queries instead of averaged over pairs) and ``recall_at_1pct_uncapped`` (the 1 % cut-off
 without the 25-neighbour cap). Ties in descriptor distance go to the lower database index.
 
-Instead of one KD-tree query per query (the official loop: ~27 s for Oxford on 2 cores), each
-database run is compared with all its queries at once by one float64 matrix product; a query's
-result is fully determined by the rank of its first true neighbour in retrieval order (recall@N:
-rank < N; recall@1 %: rank < cut-off; the top-1 similarity: rank 0), which is counted directly
-instead of sorting the 25 nearest.
+Instead of one KD-tree query per query (the official loop: ~27 s for Oxford on 2 cores), every
+query is compared with every database run at once by a float32 matrix product. A query's result is
+fully determined by the rank of its first true neighbour in retrieval order (recall@N: rank < N;
+recall@1 %: rank < cut-off; the top-1 similarity: rank 0), which is counted directly instead of
+sorting the 25 nearest; a rigorous bound on the float32 rounding error finds the few keys too close
+to call, and those are compared in float64, so the ranks are the float64 ones.
 """
 
 from __future__ import annotations
