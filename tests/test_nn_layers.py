@@ -10,6 +10,8 @@ import torch.nn.functional as F
 from prbench.nn.layers import (BatchNorm, Dense, DenseBN, dense_bn_relu_max, l2_normalize,
                                relu_l2_normalize, tf_xavier_uniform_)
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 f64 = torch.float64
 
 
