@@ -58,7 +58,7 @@ def recall_over_pairs(db_desc, db_xy, q_desc, q_xy, radius: float = 25.0) -> dic
     """
     from sklearn.neighbors import KDTree
 
-    r1, r1p, pairs = [], [], 0
+    r1, r1p, c1, c1p, pairs = [], [], [], [], 0
     for m in range(len(db_desc)):
         if not len(db_desc[m]):
             continue
@@ -79,26 +79,43 @@ def recall_over_pairs(db_desc, db_xy, q_desc, q_xy, radius: float = 25.0) -> dic
             hitp = [bool(truth[i].intersection(idx[i, :cut].tolist())) for i in range(len(truth))]
             r1.append(100.0 * np.mean(hit1))
             r1p.append(100.0 * np.mean(hitp))
+            # chance: a random ranking finds one of t true submaps among N in the top k with
+            # probability 1 - C(N - t, k) / C(N, k)
+            N = len(db_desc[m])
+            t = np.array([len(s) for s in truth], dtype=float)
+            c1.append(100.0 * np.mean(t / N))
+            miss = np.ones_like(t)
+            for j in range(cut):
+                miss *= np.clip((N - t - j) / (N - j), 0.0, 1.0)
+            c1p.append(100.0 * np.mean(1.0 - miss))
             pairs += 1
-    return {"recall@1": float(np.mean(r1)) if r1 else float("nan"),
-            "recall@1%": float(np.mean(r1p)) if r1p else float("nan"), "pairs": pairs}
+    nan = float("nan")
+    return {"recall@1": float(np.mean(r1)) if r1 else nan,
+            "recall@1%": float(np.mean(r1p)) if r1p else nan,
+            "chance@1": float(np.mean(c1)) if c1 else nan,
+            "chance@1%": float(np.mean(c1p)) if c1p else nan, "pairs": pairs}
 
 
 def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar",
                        runs: list[str] | None = None, centres=None, half_width: float = 150.0) -> dict:
     """Recall of a hand-crafted descriptor on one set of a benchmark tree (test folders).
 
-    ``runs`` default to every run folder of the set; queries are the submaps inside the boxes
-    ``centres`` (``[[northing, easting], ...]``; None or empty: every submap is a query).
+    ``runs`` default to the card's test runs present in the tree; queries are the submaps inside
+    the boxes ``centres`` (``[[northing, easting], ...]``, default the card's; empty: every
+    submap is a query).
     """
-    from ..layout import read_bin
+    from ...cards import load_card
+    from ..layout import card_runs, read_bin, run_folders
     from .sets import SETS
 
     spec = SETS[dataset]
     base = Path(root) / spec.folder
+    card = load_card("datasets", dataset).data
     if runs is None:
-        runs = sorted(p.name for p in base.iterdir() if p.is_dir() and
-                      (spec.run_prefix is None or p.name.startswith(spec.run_prefix + "_")))
+        runs, _ = card_runs(card, "test", run_folders(root, card))
+    if centres is None:
+        centres = card["test_region"]["centres"]
+        half_width = float(card["test_region"]["half_width"])
     fn = DESCRIPTORS[descriptor]
     db_desc, db_xy, q_desc, q_xy = [], [], [], []
     for run in runs:
