@@ -352,26 +352,29 @@ def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray]
         one_pct = rank < min(threshold, k_ret)  # indices[0:threshold] of the retrieved
         one_pct_unc = rank < threshold
         top1 = rank == 0
+        # per query run n, all at once: rows are grouped by run in ascending order
+        own = owner[rows]
+        num_eval = np.bincount(own, minlength=R)
+        counts = np.bincount(own[hit] * K + rank[hit], minlength=R * K).reshape(R, K)
+        hits = np.cumsum(counts, axis=1)
+        h1 = np.bincount(own[one_pct], minlength=R)
+        hu = np.bincount(own[one_pct_unc], minlength=R)
+        sims_all = np.einsum("ij,ij->i", Q[rows[top1]], D[best[top1]])
+        sims_by_run = np.split(sims_all, np.cumsum(np.bincount(own[top1], minlength=R))[:-1])
         for n in range(R):
             if n == m:
                 continue
-            sel = (rows >= offsets[n]) & (rows < offsets[n + 1])
-            num_eval = int(sel.sum())
-            if num_eval == 0:
+            ne = int(num_eval[n])
+            if ne == 0:
                 excluded.append((m, n))
                 continue
-            counts = np.bincount(rank[sel & hit], minlength=K)[:K]
-            recall = (np.cumsum(counts) / float(num_eval)) * 100
-            s = sel & top1
-            sims = np.einsum("ij,ij->i", Q[rows[s]], D[best[s]]) if s.any() else np.zeros(0)
-            h1 = int(one_pct[sel].sum())
-            hu = int(one_pct_unc[sel].sum())
+            sims = sims_by_run[n]
             pairs.append(PairRecall(
-                m=m, n=n, num_queries=lens_q[n], num_evaluated=num_eval, threshold=threshold,
-                recall_at_n=recall, recall_at_1pct=(h1 / float(num_eval)) * 100,
-                recall_at_1pct_uncapped=(hu / float(num_eval)) * 100,
+                m=m, n=n, num_queries=lens_q[n], num_evaluated=ne, threshold=threshold,
+                recall_at_n=(hits[n] / float(ne)) * 100, recall_at_1pct=(int(h1[n]) / float(ne)) * 100,
+                recall_at_1pct_uncapped=(int(hu[n]) / float(ne)) * 100,
                 top1_similarity=float(sims.mean()) if len(sims) else None,
-                hits_at_n=np.cumsum(counts), hits_1pct=h1, hits_1pct_uncapped=hu, similarities=sims))
+                hits_at_n=hits[n], hits_1pct=int(h1[n]), hits_1pct_uncapped=int(hu[n]), similarities=sims))
     if excluded:
         log.warning("warning: %d of %d run pairs have no query with a true neighbour and are left out "
                     "of the averages: %s", len(excluded), R * (R - 1),
