@@ -5,7 +5,7 @@ The full Oxford protocol: 23 runs, 9,492 database and 3,030 query descriptors of
 506 ordered pairs. Coordinates follow one route (~413 submaps per run, 20 m apart, queries in a
 stretch standing in for the test boxes, true neighbours within 25 m from the real
 ``evaluation_neighbours``); descriptors are an L2-normalised smooth function of the position plus
-noise, tuned so AR@1 is in the range of real models (~70-80 %). prbench's ``average_recall`` runs
+noise, tuned to recalls like a real baseline model's (AR@1 ~57 %, AR@1% ~83 %). prbench's ``average_recall`` runs
 beside the official per-query loop (``get_recall`` / ``evaluate_model``, one KD-tree query per
 query), and both must give the same numbers to the last digit.
 """
@@ -49,7 +49,7 @@ def oxford_scale(seed: int = 0, noise: float = 1.6):
         return (f / np.linalg.norm(f, axis=1, keepdims=True)).astype(np.float32)
 
     database = [describe(c) for c in coords]
-    queries = [database[n][rows[n]] + 0 * database[n][rows[n]] for n in range(RUNS)]
+    queries = [database[n][rows[n]].copy() for n in range(RUNS)]  # the queries are database rows, as in the protocol
     return database, queries, es
 
 
