@@ -226,3 +226,18 @@ def test_protocol_typo_gets_a_close_match():
     assert protocol("refine")["train"] == ["residential", "university", "oxford"]
     with pytest.raises(PrbenchError, match="unknown protocol 'refien'; did you mean 'refine'"):
         protocol("refien")
+
+
+def test_resolve_source(benchmark_root, monkeypatch):
+    import prbench.data.synthetic as synthetic
+    from prbench.data.sources import Source, resolve_source
+
+    real = resolve_source(benchmark_root.parent)
+    assert real == Source(benchmark_root.resolve(), False) and resolve_source(real) is real
+    calls = []
+    monkeypatch.setattr(synthetic, "ensure_tree", lambda size="cpu", seed=0: calls.append((size, seed)) or benchmark_root)
+    s = resolve_source(synthetic=True, size="smoke", seed=3)
+    assert calls == [("smoke", 3)] and s.synthetic and (s.size, s.seed) == ("smoke", 3)
+    assert resolve_source(benchmark_root, synthetic=True).synthetic and len(calls) == 1  # a named tree
+    with pytest.raises(PrbenchError, match="unknown synthetic size 'huge'"):
+        resolve_source(synthetic=True, size="huge")
