@@ -63,8 +63,8 @@ def render_preview(root: str | os.PathLike, out_png: str | os.PathLike, *, subma
     size, seed = info.get("size", "cpu"), int(info.get("seed", 0))
     knobs = {**knob_defaults(), **info.get("knobs", {})}
     names = [n for n in SETS if (info.get("sets") is None or n in info["sets"])]
-    fig = plt.figure(figsize=(4.6 * len(names), 7.4))
-    grid = fig.add_gridspec(2, submaps * len(names), height_ratios=[3.0, 1.15], hspace=0.25, wspace=0.3)
+    fig = plt.figure(figsize=(4.6 * len(names), 8.0))
+    grid = fig.add_gridspec(2, submaps * len(names), height_ratios=[3.0, 1.4], hspace=0.22, wspace=0.25)
     cmap = plt.get_cmap("tab10")
     for col, name in enumerate(names):
         spec = SETS[name]
@@ -108,7 +108,7 @@ def render_preview(root: str | os.PathLike, out_png: str | os.PathLike, *, subma
         for j, k in enumerate(picks):
             pts = read_bin(root / spec.folder / run / spec.test_folder / f"{stems[k]}.bin")
             sub = fig.add_subplot(grid[1, col * submaps + j])
-            sub.scatter(pts[:, 1], pts[:, 0], c=pts[:, 2], s=0.25, cmap="viridis", linewidths=0)
+            sub.scatter(pts[:, 1], pts[:, 0], c=pts[:, 2], s=0.4, cmap="viridis", linewidths=0)
             sub.set_xlim(1, -1)
             sub.set_ylim(-1, 1)
             sub.set_aspect("equal")

@@ -150,9 +150,9 @@ def pushbroom(step_deg: float = 0.5, tilt_deg: float = 10.0, spacing: float = 0.
                    max_range=max_range, spacing=spacing)
 
 
-def spinning(beams: int = 16, fov_deg: tuple[float, float] = (-15.0, 15.0), az_step_deg: float = 1.25,
+def spinning(beams: int = 16, fov_deg: tuple[float, float] = (-15.0, 15.0), az_step_deg: float = 1.5,
              spacing: float = 2.0, height: float = 1.8, max_range: float = 60.0,
-             az_per_bundle: int = 6, beams_per_bundle: int = 4) -> Sensor:
+             az_per_bundle: int = 5, beams_per_bundle: int = 4) -> Sensor:
     """A spinning multi-beam scanner (16 beams over ``fov_deg`` elevation, 360 degrees in
     ``az_step_deg`` steps), one full sweep every ``spacing`` metres."""
     el = np.linspace(fov_deg[0], fov_deg[1], beams)
