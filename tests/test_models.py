@@ -215,8 +215,10 @@ def test_cards_have_the_common_keys_at_their_paths(method):
     assert card.get("model.num_points") == 4096 and card.get("model.local_dim") == 1024
     assert card.get("model.clusters") == 64 and card.get("model.output_dim") == 256
     assert card.get("train.epochs") == 20 and card.get("train.lr") == 5e-5
-    assert card.get("train.bn_decay") == {"init": 0.5, "rate": 0.5, "step": 200000, "clip": 0.99}
-    assert card.get("train.lr_decay") == {"every": 5, "factor": 0.9, "floor": 1e-5}
+    bn = {k: card.get(f"train.bn_decay.{k}") for k in ("init", "rate", "step", "clip")}
+    assert bn == {"init": 0.5, "rate": 0.5, "step": 200000, "clip": 0.99}
+    lr = {k: card.get(f"train.lr_decay.{k}") for k in ("every", "factor", "floor")}
+    assert lr == {"every": 5, "factor": 0.9, "floor": 1e-5}
     assert card.get("train.mining.start_epoch") == 6 and card.get("train.mining.refresh_offset") == 29
     assert card.get("train.mining.sampled") == 4000
 
