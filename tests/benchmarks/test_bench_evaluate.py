@@ -101,7 +101,7 @@ def oxford():
 def test_bench_average_recall_oxford(benchmark, oxford):
     database, queries, es = oxford
     query_sets = es.query_sets
-    r = benchmark(average_recall, database, queries, query_sets)
+    r = benchmark.pedantic(average_recall, args=(database, queries, query_sets), rounds=10, iterations=1)
     assert len(r.pairs) + len(r.excluded_pairs) == 506
     tracemalloc.start()
     average_recall(database, queries, query_sets)
@@ -119,7 +119,7 @@ def test_bench_official_loop_oxford(benchmark, oxford):
     ar, sim, one = benchmark.pedantic(official_evaluate, args=(database, queries, query_sets), rounds=1, iterations=1)
     official_s = benchmark.stats.stats.min
     times = []
-    for _ in range(5):
+    for _ in range(10):
         t = time.perf_counter()
         r = average_recall(database, queries, query_sets)
         times.append(time.perf_counter() - t)
@@ -128,5 +128,5 @@ def test_bench_official_loop_oxford(benchmark, oxford):
     assert r.average_similarity == pytest.approx(float(sim), rel=1e-6)  # the official sums float32 products
     ratio = official_s / min(times)
     benchmark.extra_info.update(official_s=official_s, prbench_min_s=min(times), ratio=ratio)
-    print(f"\nofficial loop {official_s:.2f} s, prbench {min(times) * 1000:.0f} ms (min of 5): {ratio:.0f}x; "
+    print(f"\nofficial loop {official_s:.2f} s, prbench {min(times) * 1000:.0f} ms (min of 10): {ratio:.0f}x; "
           f"AR@1 {r.recall_at_1:.4f} AR@1% {r.recall_at_1pct:.4f} identical")
