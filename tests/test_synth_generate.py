@@ -55,8 +55,10 @@ def test_cli_writes_the_same_bytes_as_the_fixture_and_reports_counts(synthetic_s
     assert "submaps" in out and " s\n" in out
     assert digests(tmp_path / "benchmark_datasets") == digests(synthetic_smoke_root)
     # again: already there, nothing to do; another size without --force: an error naming the fix
-    assert prbench_cli("synth", "--out", str(tmp_path), "--size", "smoke", "-q") == 0
-    assert "nothing to generate" in capsys.readouterr().out
+    assert prbench_cli("synth", "--out", str(tmp_path), "--size", "smoke", "-q", "--preview") == 0
+    out = capsys.readouterr().out
+    assert "nothing to generate" in out and "preview: " in out
+    assert (tmp_path / "synth-preview.png").read_bytes()[:4] == b"\x89PNG"
     assert prbench_cli("synth", "--out", str(tmp_path), "--size", "cpu", "-q") == 2
     err = capsys.readouterr().err
     assert "already exists (made with size smoke, seed 0)" in err and "--force" in err

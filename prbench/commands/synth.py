@@ -108,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     target = out / "benchmark_datasets"
     t0 = time.perf_counter()
+    generated = True
     if target.exists() and not args.force:
         info = synthetic.tree_info(target)
         if not _same(info, args.size, args.seed, knobs):
@@ -117,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
                                hint="pass --force to replace it, or choose another --out")
         print(f"{target} already holds this synthetic benchmark (size {args.size}, seed {args.seed}); "
               "nothing to generate (--force regenerates it)")
+        generated = False
     else:
         synthetic.generate(out, args.size, args.seed, progress=not args.quiet, workers=args.workers,
                            overwrite=args.force, **given)
@@ -125,8 +127,10 @@ def run(args: argparse.Namespace) -> int:
     print(tabulate(rows, headers=["set", "twin of", "runs", "training submaps", "test submaps",
                                   "queries (in boxes)"]))
     size_mb = _disk_usage(target) / 1e6
-    print(f"\nwrote {target} (size {args.size}, seed {args.seed}): {sum(r[3] + r[4] for r in rows)} "
-          f"submaps, {size_mb:.0f} MB, in {elapsed:.1f} s")
+    what = f"wrote {target}" if generated else f"{target}"
+    took = f", in {elapsed:.1f} s" if generated else ""
+    print(f"\n{what} (size {args.size}, seed {args.seed}): {sum(r[3] + r[4] for r in rows)} submaps, "
+          f"{size_mb:.0f} MB{took}")
     if args.preview:
         from ..data.synthetic.preview import render_preview
 

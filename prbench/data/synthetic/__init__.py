@@ -201,12 +201,13 @@ def _unknown_set(name: str):
 
 
 def _pool_context():
-    """``fork`` where the platform has it (fast, and it works from a script without a
-    ``__main__`` guard), else ``spawn``."""
+    """``fork`` on Linux (fast, and it works from a script without a ``__main__`` guard), unless
+    torch is loaded (its thread pools do not survive a fork); else ``spawn``."""
     import multiprocessing as mp
     import sys
 
-    return mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    fork = sys.platform.startswith("linux") and "torch" not in sys.modules
+    return mp.get_context("fork" if fork else "spawn")
 
 
 def _execute(jobs: list, workers: int | None, progress: bool) -> list[dict]:
