@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from prbench.data.synthetic.geometry import hash_uniform, interp, moving_average, sincos, sincosd
-from prbench.data.synthetic.sensor import Primitives, Sensor, _bundle, cast_frames, pushbroom, spinning
+from prbench.data.synthetic.sensor import Primitives, _bundle, cast_frames, pushbroom, spinning
 from prbench.data.synthetic.submaps import (LEAF_START, LEAF_STEP, build_submap, grid_average,
                                             leaf_size, normalise, segment, voxel_count)
 
@@ -153,15 +153,22 @@ def test_build_submap_gives_4096_points_in_the_cube_with_mean_radius_half():
     raw = np.concatenate([rng.normal(0, 8.0, (20000, 3)), [[400.0, 0, 0], [0, -500.0, 0]]])
     pts, centroid, info = build_submap(raw, np.random.default_rng(2))
     assert pts.shape == (4096, 3) and np.abs(pts).max() <= 1.0
-    # before the replacement of the points outside the cube the mean radius is exactly 0.5
+    # steps 6-8 by hand, with the same random draws: grid average, fill with raw points,
+    # normalise (mean radius exactly 0.5), then swap the points outside the cube for raw points
+    # that land inside under the same transform
+    draws = np.random.default_rng(2)
     down = grid_average(raw, info["leaf"])
-    fill = 4096 - len(down)
-    assert info["voxels"] == len(down) and fill >= 0
-    assert info["replaced"] >= 1                   # at least the two far outliers' voxels
-    assert np.sqrt((pts ** 2).sum(1)).mean() == pytest.approx(0.5, abs=0.03)
-    # every replacement is a raw point under the same transform
-    scale = 0.5 / np.sqrt(((np.concatenate([down, raw[:0]]) - centroid) ** 2).sum(1)).mean()
-    assert np.isfinite(scale)
+    assert info["voxels"] == len(down) <= 4096
+    filled = np.concatenate([down, raw[draws.integers(0, len(raw), 4096 - len(down))]])
+    expected, c, scale = normalise(filled)
+    assert np.sqrt((expected ** 2).sum(1)).mean() == pytest.approx(0.5, abs=1e-12)
+    assert centroid.tolist() == c.tolist()
+    outside = np.nonzero((np.abs(expected) > 1).any(1))[0]
+    assert len(outside) == info["replaced"] >= 1
+    inside_raw = -(raw - c) * scale
+    ok = np.nonzero((np.abs(inside_raw) <= 1).all(1))[0]
+    expected[outside] = inside_raw[ok[draws.integers(0, len(ok), len(outside))]]
+    assert np.array_equal(pts, expected)
     assert build_submap(raw[:4095], np.random.default_rng(2)) is None
 
 
