@@ -369,7 +369,7 @@ def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tupl
                         sites.append((p0.copy(), u, nrm, side, w, dep, setback, offset, b0, len(B.boxes),
                                       rng.random(), rng.random(), int(rng.integers(0, 2**62))))
                     if style.house:  # a copied design comes with the same garden
-                        _garden(B, b_rng, style, p0, u, nrm, side, w, setback, offset)
+                        slots.append(_garden(B, b_rng, style, p0, u, nrm, side, w, setback, offset))
                     s += w + rng.uniform(*style.spacing)
                 elif kind in ("park", "plaza"):
                     w = min(rng.uniform(15, 40), room)
@@ -463,8 +463,8 @@ def _skewed(rng, lo_hi) -> float:
 
 
 def _garden(B: _Builder, rng, style: Style, p0, u, nrm, side, w, setback, offset):
-    """Front garden of a house: a hedge, fence or wall along the pavement, trees and bushes, and
-    a driveway slot for a car."""
+    """Front garden of a house: a hedge, fence or wall along the pavement, trees and bushes;
+    returns the driveway's parking slot ``(x, y, ux, uy)``."""
     ux, uy = float(u[0]), float(u[1])
     kind = rng.choice(["hedge", "fence", "wall", "none"], p=[0.4, 0.25, 0.15, 0.2])
     gate = rng.uniform(2.5, 3.5)
@@ -480,12 +480,13 @@ def _garden(B: _Builder, rng, style: Style, p0, u, nrm, side, w, setback, offset
         q = p0 + u * rng.uniform(gate, w) + nrm * side * (offset + rng.uniform(0.8, max(1.0, setback - 0.5)))
         r = rng.uniform(0.5, 1.1)
         B.ell(q[0], q[1], r * 0.8, r, r * 0.8, rng.uniform(0.6, 0.85), bool(rng.random() < 0.5))
-    # a driveway
-    return gate
+    # the driveway behind the gate: a parking slot across the pavement line, facing the street
+    q = p0 + u * (gate / 2) + nrm * side * (offset + min(3.0, max(2.4, setback - 0.5)))
+    return (float(q[0]), float(q[1]), float(nrm[0]), float(nrm[1]))
 
 
 def scene_for_run(world: World, when: _dt.datetime, rng: np.random.Generator, *, seasonal: float,
-                  dynamic: float, route_span: tuple[float, float] | None = None) -> Primitives:
+                  dynamic: float) -> Primitives:
     """The primitives one run sees: the world at ``when`` plus this run's dynamic objects."""
     day = day_number(when)
     P = world.prims
@@ -505,33 +506,37 @@ def scene_for_run(world: World, when: _dt.datetime, rng: np.random.Generator, *,
     # parked cars: each slot holds a car with some probability, never quite where it was
     slots = world.slots
     occ = rng.random(len(slots)) < min(0.95, world.style.park_occupancy * dynamic)
-    cars = [_car(rng, s[0], s[1], s[2], s[3]) for s in slots[occ]]
+    cars = [slots[occ]]
     # traffic in the other lane and pedestrians on the pavement, along the route's streets
     for a, b, road_half, sidewalk in world.kerbs:
-        u = (b - a) / float(norm2(b - a))
-        nrm = np.array([-u[1], u[0]])
         length = float(norm2(b - a))
-        for _ in range(int(rng.poisson(world.style.traffic_per_km * dynamic * length / 1000.0))):
-            q = a + u * rng.uniform(0, length) - nrm * road_half * 0.45
-            cars.append(_car(rng, q[0], q[1], float(u[0]), float(u[1])))
-        for _ in range(int(rng.poisson(world.style.pedestrians_per_km * dynamic * length / 1000.0))):
-            side = 1.0 if rng.random() < 0.5 else -1.0
-            q = a + u * rng.uniform(0, length) + nrm * side * (road_half + rng.uniform(0.3, sidewalk))
-            cyls.append(np.array([[q[0], q[1], rng.uniform(0.2, 0.3), 0.0, rng.uniform(1.55, 1.95)]]))
-    if cars:
-        boxes.append(np.concatenate(cars))
+        u = (b - a) / length
+        nrm = np.array([-u[1], u[0]])
+        n = int(rng.poisson(world.style.traffic_per_km * dynamic * length / 1000.0))
+        q = a + u * rng.uniform(0, length, n)[:, None] - nrm * road_half * 0.45
+        cars.append(np.concatenate([q, np.broadcast_to(u, (n, 2))], axis=1))
+        n = int(rng.poisson(world.style.pedestrians_per_km * dynamic * length / 1000.0))
+        side = np.where(rng.random(n) < 0.5, 1.0, -1.0)[:, None]
+        q = a + u * rng.uniform(0, length, n)[:, None] + nrm * side * (road_half + rng.uniform(0.3, sidewalk, n)[:, None])
+        cyls.append(np.stack([q[:, 0], q[:, 1], rng.uniform(0.2, 0.3, n), np.zeros(n),
+                              rng.uniform(1.55, 1.95, n)], axis=1))
+    boxes.append(_cars(rng, np.concatenate(cars)))
     return Primitives(np.concatenate(boxes), np.concatenate(cyls), ells)
 
 
-def _car(rng, x, y, ux, uy) -> np.ndarray:
-    """A car (body and cabin) or a van, along the direction (ux, uy), slightly displaced."""
-    s, c = sincos(rng.uniform(-4, 4) * DEG)
-    ux, uy = ux * c - uy * s, ux * s + uy * c
-    x, y = x + ux * rng.uniform(-0.6, 0.6), y + uy * rng.uniform(-0.6, 0.6)
-    if rng.random() < 0.15:  # a van
-        L, W, H = rng.uniform(4.8, 6.0), rng.uniform(1.9, 2.1), rng.uniform(2.1, 2.6)
-        return np.array([[x, y, ux, uy, L / 2, W / 2, 0.3, H]])
-    L, W, H = rng.uniform(3.8, 5.0), rng.uniform(1.7, 1.9), rng.uniform(1.4, 1.6)
-    body = [x, y, ux, uy, L / 2, W / 2, 0.25, 0.95]
-    cab = [x - ux * 0.2, y - uy * 0.2, ux, uy, L * 0.3, W / 2 - 0.08, 0.95, H]
-    return np.array([body, cab])
+def _cars(rng, where: np.ndarray) -> np.ndarray:
+    """Cars (a body and a cabin) and vans (one box) at ``where`` rows ``x, y, ux, uy`` (the
+    direction they face), each turned by a few degrees and moved a little along it."""
+    n = len(where)
+    s, c = sincos(rng.uniform(-4, 4, n) * DEG)
+    ux = where[:, 2] * c - where[:, 3] * s
+    uy = where[:, 2] * s + where[:, 3] * c
+    shift = rng.uniform(-0.6, 0.6, n)
+    x, y = where[:, 0] + ux * shift, where[:, 1] + uy * shift
+    van = rng.random(n) < 0.15
+    L = np.where(van, rng.uniform(4.8, 6.0, n), rng.uniform(3.8, 5.0, n))
+    W = np.where(van, rng.uniform(1.9, 2.1, n), rng.uniform(1.7, 1.9, n))
+    H = np.where(van, rng.uniform(2.1, 2.6, n), rng.uniform(1.4, 1.6, n))
+    body = np.stack([x, y, ux, uy, L / 2, W / 2, np.where(van, 0.3, 0.25), np.where(van, H, 0.95)], axis=1)
+    cab = np.stack([x - ux * 0.2, y - uy * 0.2, ux, uy, L * 0.3, W / 2 - 0.08, np.full(n, 0.95), H], axis=1)
+    return np.concatenate([body, cab[~van]])
