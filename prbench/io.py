@@ -19,6 +19,17 @@ from typing import Any, Callable, IO, Iterator
 from .errors import PrbenchError
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+# mkstemp/mkdtemp create owner-only (0600/0700) entries; published files and folders get the
+# permissions an ordinary open()/mkdir() would give them (read once: os.umask is process-wide)
+_UMASK = _read_umask()
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -44,6 +55,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with contextlib.suppress(OSError, NotImplementedError):
+            os.chmod(tmp, 0o666 & ~_UMASK)
     except OSError as e:
         raise PrbenchError(f"cannot write {path}: {e.strerror or e}",
                            hint="check that the folder exists, is writable and has free space") from e
@@ -96,6 +109,8 @@ def atomic_directory(path: str | os.PathLike, overwrite: bool = False) -> Iterat
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-", dir=path.parent))
+    with contextlib.suppress(OSError, NotImplementedError):
+        os.chmod(tmp, 0o777 & ~_UMASK)
     try:
         yield tmp
         for root, _dirs, files in os.walk(tmp):

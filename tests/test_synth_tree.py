@@ -122,6 +122,16 @@ def test_each_test_box_set_holds_a_share_of_the_test_submaps(synthetic_smoke_roo
         assert 0.2 <= inside.mean() <= 0.65, (run, inside.mean())
 
 
+def test_files_and_folders_get_ordinary_permissions(synthetic_smoke_root):
+    import stat
+
+    mask = os.umask(0)
+    os.umask(mask)
+    some_bin = next((synthetic_smoke_root / "oxford").rglob("*.bin"))
+    assert stat.S_IMODE(some_bin.stat().st_mode) == 0o666 & ~mask
+    assert stat.S_IMODE(synthetic_smoke_root.stat().st_mode) == 0o777 & ~mask
+
+
 def test_the_manifest_records_how_the_tree_was_made(synthetic_smoke_root):
     info = synthetic.tree_info(synthetic_smoke_root)
     assert info["size"] == "smoke" and info["seed"] == 0 and info["knobs"] == synthetic.knob_defaults()
