@@ -301,7 +301,6 @@ def dense_bn_relu_max(h: torch.Tensor, layer: DenseBN, batch: int) -> torch.Tens
     assert bn is not None and layer.relu, "dense_bn_relu_max needs a DenseBN with BN and ReLU"
     weight, bias = dense.weight, dense.bias if dense.bias is not None else h.new_zeros(dense.out_features)
     m = h.shape[0]
-    n = m // batch
     with torch.no_grad():
         hd = h.detach()
         h_mean = hd.mean(0)
