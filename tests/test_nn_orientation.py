@@ -71,7 +71,7 @@ def test_s8n_equals_the_kernel_on_lattices_full_of_ties():
             assert (fast == s8n_reference(p[None], r)[0]).all()
 
 
-@pytest.mark.parametrize("chunk", [7, 128])
+@pytest.mark.parametrize("chunk", [7, 256])
 def test_s8n_equals_the_dense_reference_on_random_clouds(chunk):
     torch.manual_seed(1)
     xyz = (torch.rand(3, 300, 3) * 2 - 1) * torch.tensor([1.0, 1.0, 0.2])   # flat: empty z-octants

@@ -60,7 +60,7 @@ def _r2_bits(radius: float) -> int:
 
 
 @torch.no_grad()
-def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int = 128) -> torch.Tensor:
+def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int = 256) -> torch.Tensor:
     """Per point and octant, the nearest other point within ``max_radius`` as a packed key.
 
     ``xyz (B, N, 3)`` -> ``(B, N, 8)`` int64: ``(bits(d²) << 31) | j`` of the nearest ``j``
