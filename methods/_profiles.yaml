@@ -8,6 +8,18 @@
 paper:
   summary: the method cards as published (4096 points, 1024-d local features, K = 64, D = 256, 20 epochs)
 
+cpu:
+  summary: a few minutes per method on 2 CPU cores with the synthetic tree at --size cpu (1,024 training submaps)
+  model: {num_points: 256, local_dim: 64, clusters: 8, output_dim: 32}
+  train:
+    epochs: 3
+    negatives: 8
+    lr: 1.0e-4            # measured: 5e-4 overfits these short runs (recall below the untrained network)
+    bn_decay: {unscheduled: 0.9}   # loupe NetVLAD's 0.999 would leave the running averages at their start
+    mining: {start_epoch: 2, refresh_every: 256, refresh_offset: 29, sampled: 400, hard: 4}
+    validation: {every: 0, batches: 5}
+  eval: {batch_size: 64}
+
 smoke:
   summary: seconds per method on the smoke tree, for tests and CI (not a result)
   model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
@@ -15,7 +27,8 @@ smoke:
     epochs: 3
     max_queries_per_epoch: 24
     negatives: 4
-    lr: 1.0e-3
+    lr: 1.0e-4
+    bn_decay: {unscheduled: 0.9}
     mining: {start_epoch: 1, refresh_every: 8, refresh_offset: 3, sampled: 64, hard: 2}
     validation: {every: 0, batches: 2}
   eval: {batch_size: 64}

@@ -11,7 +11,10 @@
 * **Optimiser and schedules.** Adam (or ``momentum``: SGD with momentum 0.9) at ``train.lr``;
   ``lr = max(lr · factor^(epoch // every), floor)`` per epoch (the TF code's 0.9 every 5 epochs,
   floored at 1e-5); BatchNorm decay ``min(clip, 1 − init · rate^floor(step · B_q / step_size))``
-  set through ``model.set_bn_decay`` before every step, with step = optimiser steps taken.
+  set through ``model.set_bn_decay`` before every step, with step = optimiser steps taken. The
+  batch norms outside that schedule keep their library decay (loupe NetVLAD 0.999) unless
+  ``train.bn_decay.unscheduled`` sets one: a run of a few hundred steps (the reduced profiles)
+  would otherwise evaluate with running averages still near their initial values.
 * **Gradient accumulation** (``train.accumulate: k``, default 1). The ``B_q · (P + N + 2)`` clouds of
   a step are split into k chunks of consecutive clouds so that only one chunk's activations are in
   memory at a time: a first pass computes every descriptor without gradients, the loss and its
@@ -134,6 +137,7 @@ class Recipe:
     validation_batches: int = 5
     num_points: int = 4096
     eval_batch_size: int = 16
+    bn_unscheduled: float | None = None
 
     @property
     def clouds_per_tuple(self) -> int:
@@ -188,11 +192,20 @@ class Recipe:
             validation_batches=get("train.validation.batches", int, 5, low=0),
             num_points=get("model.num_points", int, 4096, low=1),
             eval_batch_size=get("eval.batch_size", int, 16, low=1),
+            bn_unscheduled=_optional_fraction(card.get("train.bn_decay.unscheduled"), where),
         )
         clouds = r.queries_per_batch * r.clouds_per_tuple
         if r.accumulate > clouds:
             raise CardError(f"{where}: train.accumulate ({r.accumulate}) exceeds the clouds per step ({clouds})")
         return r
+
+
+def _optional_fraction(v: Any, where: str) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) < 1.0:
+        raise CardError(f"{where}: train.bn_decay.unscheduled must be null or a decay in [0, 1), got {v!r}")
+    return float(v)
 
 
 def learning_rate(recipe: Recipe, epoch: int) -> float:
@@ -627,6 +640,12 @@ class _Engine:
         self.sampler = np.random.default_rng([self.seed, 0x5A3D1E, self.dist.rank])
         self.raw_model = _build_model(self.card).to(self.device)
         self.raw_model.train()
+        if r.bn_unscheduled is not None:
+            # a reduced profile's short run: the batch norms the TF code leaves at a library decay
+            # (loupe NetVLAD 0.999) would keep running averages far from the weights they serve
+            bns = self.raw_model.batch_norms(scheduled=False) if hasattr(self.raw_model, "batch_norms") else []
+            for m in bns:
+                m.momentum = 1.0 - r.bn_unscheduled
         if self.dist.enabled:
             from torch.nn.parallel import DistributedDataParallel as DDP
 

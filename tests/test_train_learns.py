@@ -1,0 +1,97 @@
+"""A smoke-profile training run learns: the training loss falls and recall (the PointNetVLAD
+protocol, prbench.evaluate.average_recall) rises over the untrained network of the same seed.
+
+Recall is measured on the street world of fixtures_train (4 runs, 240 submaps, a test region of
+16 submaps per run): on the synthetic smoke tree (58 training submaps) a run of seconds does not
+generalise to the test region, measured: AR@1% 60.4 untrained against 47-57 trained for learning
+rates 5e-5 to 1e-3; the cpu profile on the cpu-size tree is where the synthetic benchmark shows
+learning (see the profile's summary)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from prbench.cards import load_card
+from prbench.data.tuples import CloudStore, sample_tuple
+from prbench.embed import embed
+from prbench.evaluate import average_recall
+from prbench.losses import build_loss, loss_parameters
+from prbench.train import _build_model, split_descriptors, train
+
+METHOD = "pn_vlad"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def recall_at_1pct(model, root, es, batch_size=64):
+    files = [f for run in es.database_files for f in run]
+    d = embed(model, root, files, batch_size=batch_size, progress=False, workers=0)
+    cuts = np.cumsum([0] + [len(r) for r in es.database_files])
+    db = [d[cuts[k]:cuts[k + 1]] for k in range(len(es.runs))]
+    queries = [db[k][es.query_rows[k]] for k in range(len(es.runs))]
+    return average_recall(db, queries, es).recall_at_1pct
+
+
+def fixed_tuple_loss(model, card, ts, root, n=160):
+    """The card's loss on the same ``n`` random tuples (random negatives, no rotation), batch by
+    batch as training composes them, in training mode (BatchNorm on batch statistics, as the loss
+    the engine minimises; the running statistics are left alone). In eval mode an untrained
+    network maps every cloud to nearly the same descriptor, so its lazy losses sit at α + β."""
+    rng = np.random.default_rng(123)
+    r = card["train"]
+    tuples = []
+    for i in rng.permutation(len(ts)):
+        t = sample_tuple(ts, int(i), r["positives"], r["negatives"], rng)
+        if not isinstance(t, str):
+            tuples.append(t)
+        if len(tuples) == n:
+            break
+    store = CloudStore(root, ts.files, card["model"]["num_points"], preload=False)
+    params = {k: v for k, v in card["loss"].items() if k in loss_parameters(card["loss"]["name"])}
+    loss = build_loss(card["loss"]["name"], **params)
+    bq = r["queries_per_batch"]
+    net = copy.deepcopy(model).train()
+    values = []
+    with torch.no_grad():
+        for b in range(0, len(tuples) - bq + 1, bq):
+            batch = tuples[b:b + bq]
+            clouds = store.get(np.concatenate([t.indices() for t in batch]))
+            values.append(float(loss(*split_descriptors(net(clouds), bq, r["positives"], r["negatives"]))))
+    return float(np.mean(values))
+
+
+def test_smoke_training_reduces_the_loss_and_raises_recall(street_world_tree, tmp_path):
+    root, ts, es = street_world_tree
+    card = load_card("methods", METHOD, profile="smoke")
+    torch.manual_seed(0)
+    untrained = _build_model(card).eval()  # the engine's initial network for seed 0
+    result = train(card, ts, root, tmp_path, progress=False)
+    assert result.complete and result.steps == 36
+    before, after = fixed_tuple_loss(untrained, card, ts, root), fixed_tuple_loss(result.model, card, ts, root)
+    assert after < before
+    r0, r1 = recall_at_1pct(untrained, root, es), recall_at_1pct(result.model, root, es)
+    assert r1 > r0 + 5.0, (r0, r1)
+
+
+def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(synthetic_smoke_root, tmp_path):
+    from prbench.data.queries import training_set, validation_set
+
+    root = synthetic_smoke_root
+    ts = training_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
+    vs = validation_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
+    card = load_card("methods", METHOD, profile="smoke")
+    torch.manual_seed(0)
+    untrained = _build_model(card).eval()
+    result = train(card, ts, root, tmp_path / "run", validation_set=vs, progress=False)
+    assert fixed_tuple_loss(result.model, card, ts, root) < fixed_tuple_loss(untrained, card, ts, root)
+    assert all(h["validation_loss"] is not None for h in result.history)
