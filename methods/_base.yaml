@@ -29,7 +29,9 @@ train:
   optimizer: adam
   lr: 5.0e-5              # code default (the SOE-Net paper says 5e-4 decayed by 0.7 per 200k steps; §6 follows the code)
   lr_decay: {every: 5, factor: 0.9, floor: 1.0e-5}     # lr = max(lr * factor ** (epoch // every), floor)
-  bn_decay: {init: 0.5, rate: 0.5, step: 200000, clip: 0.99}   # TF bn_decay schedule (§4.1)
+  bn_decay: {init: 0.5, rate: 0.5, step: 200000, clip: 0.99, unscheduled: null}   # TF bn_decay schedule (§4.1)
+  # unscheduled (engine knob): null keeps the library decays of the batch norms outside the schedule
+  # (loupe NetVLAD 0.999, PCAN's map 0.9), as the originals; reduced profiles shorten it for short runs
   rotation: true          # U(-90°, 90°) about z per cloud (get_rotated_tuple, §6)
   mining: {name: latent_knn, start_epoch: 6, refresh_every: 10000, refresh_offset: 29, sampled: 4000, hard: 5}
   # start_epoch is the 0-based epoch index (TF `epoch > 5`); refresh when i % refresh_every == refresh_offset
