@@ -60,17 +60,21 @@ def _r2_bits(radius: float) -> int:
 
 
 @torch.no_grad()
-def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int = 256) -> torch.Tensor:
+def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int | None = None) -> torch.Tensor:
     """Per point and octant, the nearest other point within ``max_radius`` as a packed key.
 
     ``xyz (B, N, 3)`` -> ``(B, N, 8)`` int64: ``(bits(d²) << 31) | j`` of the nearest ``j``
-    (lowest ``j`` on equal distances), or :data:`EMPTY`. Computed in float32.
+    (lowest ``j`` on equal distances), or :data:`EMPTY`. Computed in float32. ``chunk``: query
+    points per block (default: about 2²² candidate pairs per block, 1024 queries at N = 4096;
+    fewer, larger operations, which matters on a busy CPU).
     """
     if xyz.dim() != 3 or xyz.shape[-1] != 3:
         raise PrbenchError(f"S8N expects points of shape (B, N, 3), got {tuple(xyz.shape)}")
     b, n, _ = xyz.shape
     if n >= (1 << _INDEX_BITS):
         raise PrbenchError(f"S8N supports clouds of fewer than 2^31 points, got {n}")
+    if chunk is None:
+        chunk = max(64, (1 << 22) // max(1, n))
     pts = xyz.detach().to(torch.float32)
     r2 = _r2_bits(max_radius)
     # a point farther than this in x has fl(dx²) > r², so fl(d²) > r² (see the module docstring)

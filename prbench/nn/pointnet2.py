@@ -23,7 +23,8 @@ Layout: the first 1×1 conv of a set abstraction is applied to every point *befo
 
 from __future__ import annotations
 
-from typing import Sequence
+import contextlib
+from typing import Iterator, Sequence
 
 import torch
 import torch.nn as nn
@@ -61,6 +62,21 @@ def gather_rows(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return values.reshape(b * n, c).index_select(0, flat).view(*index.shape, c)
 
 
+@contextlib.contextmanager
+def _one_intra_op_thread(device: torch.device) -> Iterator[None]:
+    """Run a loop of many tiny CPU ops on one thread: a second OpenMP thread cannot speed up
+    ``(B, N)``-sized ops, and on a busy machine its barrier waits made FPS ~10x slower."""
+    if device.type != "cpu" or torch.get_num_threads() == 1:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @torch.no_grad()
 def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     """``(B, N, 3)`` -> ``(B, npoint)`` indices, starting at index 0 (TF ``farthest_point_sample``)."""
@@ -68,6 +84,12 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     if not 1 <= npoint <= n:
         raise PrbenchError(f"farthest point sampling of {npoint} points from clouds of {n} points",
                            hint="npoint must be between 1 and the number of points")
+    with _one_intra_op_thread(xyz.device):
+        return _fps(xyz, npoint)
+
+
+def _fps(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
+    b, n, _ = xyz.shape
     x, y, z = (xyz[..., i].contiguous() for i in range(3))
     rows = torch.arange(b, device=xyz.device)
     out = torch.empty(b, npoint, dtype=torch.long, device=xyz.device)
