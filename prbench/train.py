@@ -967,6 +967,7 @@ class _Engine:
             "train_loss": s["loss_sum"] / s["steps"] if s["steps"] else None,
             "validation_loss": v,
             "steps": s["steps"],
+            "clouds": s["clouds"],
             "skipped_batches": s["skipped_batches"],
             "faulty_tuples": dict(s["faulty_tuples"]),
             "lr": self.optimizer.param_groups[0]["lr"],

@@ -68,6 +68,11 @@ def test_the_reference_run(reference):
     assert not r.model.training
     assert [h["steps"] for h in r.history] == [6, 6, 6]
     assert [h["mining_refreshes"] for h in r.history] == [0, 2, 2]  # iterations 1 and 4 from epoch 1
+    assert [h["clouds"] for h in r.history] == [6 * 2 * 8] * 3        # B_q 2 of 1 + 2 + 4 + 1
+    # the smoke profile's train.bn_decay.unscheduled = 0.9 reaches the loupe batch norms (0.999 in
+    # the paper profile); the scheduled ones follow the TF schedule (0.5 at these steps)
+    assert {round(m.decay, 6) for m in r.model.batch_norms(scheduled=False)} == {0.9}
+    assert {round(m.decay, 6) for m in r.model.batch_norms(scheduled=True)} == {0.5}
     assert all(h["validation_loss"] is not None for h in r.history)
     assert r.checkpoint.name == "step-000000018.ckpt"
     state = read_checkpoint(r.checkpoint)
@@ -182,7 +187,7 @@ def _cli(*args):
 
 def _train_args(root, out, *extra):
     return ["train", "--method", METHOD, "--profile", "smoke", "--synthetic", "--data-root", str(root),
-            "--out", str(out), "--device", "cpu", *extra]
+            "--out", str(out), "--device", "cpu", "--threads", "1", *extra]
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
@@ -241,3 +246,21 @@ def test_cli_resolves_every_name_before_work(capsys):
     assert "train.epochs" in capsys.readouterr().err
     assert main(["train", "--method", METHOD, "--profile", "smoek", "--synthetic"]) == 2
     assert "did you mean 'smoke'" in capsys.readouterr().err
+
+
+def test_mined_negatives_are_nearer_than_random_ones_in_the_trained_networks_space(street_tree, reference):
+    from prbench.mining import LatentKNNMiner
+
+    _, ts = street_tree
+    state = read_checkpoint(reference.checkpoint)
+    cache = state["miner"]["cache"].numpy()  # descriptors of every training submap, eval mode
+    miner = LatentKNNMiner(start_epoch=0, refresh_every=1, refresh_offset=0, sampled=20, hard=2)
+    miner.refresh(cache)
+    rng = np.random.default_rng(0)
+    mined, rand = [], []
+    for i in range(len(ts)):
+        negs = miner.negatives(ts, i, cache[i], 4, rng)
+        d = ((cache[negs] - cache[i]) ** 2).sum(axis=1)
+        mined.append(d[:2].mean())
+        rand.append(d[2:].mean())
+    assert np.mean(mined) < np.mean(rand)

@@ -11,7 +11,7 @@ DESCRIPTION = """Train a method card's recipe on the baseline or refine protocol
 
 Checkpoints go to the run store (results/runs/<method>/<protocol>/<run-id>/) unless --out names a
 folder; an interrupted run (Ctrl-C, SIGTERM, a crash) continues where it stopped when started
-again with the same arguments. Several processes: torchrun --nproc_per_node N $(which prbench) train ...
+again with the same arguments. Several processes (DDP): torchrun --nproc_per_node N -m prbench.cli train ...
 
 examples:
   prbench train --method soe --protocol baseline --synthetic --profile cpu
@@ -38,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the run store)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch CPU threads (default: torch's choice, one per core); on a machine "
+                        "whose cores are busy with other work, 1 is often several times faster")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="continue from the newest good checkpoint (default); --no-resume starts afresh")
     p.add_argument("--checkpoint-minutes", type=float, default=10.0, metavar="M",
@@ -66,6 +69,13 @@ def run(args: argparse.Namespace) -> int:
 
     from ..data.queries import training_set, validation_set
     from ..embed import resolve_device
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise PrbenchError(f"--threads must be at least 1, got {args.threads}")
+        import torch
+
+        torch.set_num_threads(args.threads)
 
     device = resolve_device(args.device)
     progress = not args.quiet
