@@ -24,6 +24,16 @@ from prbench.losses import build_loss
 CLOUDS_PER_STEP = 2 * (1 + 2 + 18 + 1)  # PointNetVLAD's 44
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    # both sides of every comparison on one intra-op thread: on a 2-core machine shared with other
+    # work, torch's thread pool makes small ops 10-30x slower and the ratios meaningless
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory):
     root = tmp_path_factory.mktemp("bench") / "benchmark_datasets"
