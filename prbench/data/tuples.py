@@ -138,6 +138,7 @@ class CloudStore:
         self.files = list(files)
         self.num_points = int(num_points)
         self.nbytes = len(self.files) * self.num_points * 3 * 4
+        decided = preload is None
         if preload is None:
             budget = float(os.environ.get("PRBENCH_CLOUD_CACHE_GB", "16")) * 1e9
             preload = self.nbytes <= budget
@@ -145,9 +146,9 @@ class CloudStore:
         if preload:
             self.clouds = load_clouds(self.data_root, self.files, self.num_points, workers=workers,
                                       progress=progress, desc=desc)
-        else:
-            log.info("clouds (%.1f GB) are read from disk on demand (PRBENCH_CLOUD_CACHE_GB)",
-                     self.nbytes / 1e9)
+        elif decided:
+            log.info("%s: %.1f GB is over PRBENCH_CLOUD_CACHE_GB; clouds are read from disk on demand",
+                     desc, self.nbytes / 1e9)
 
     def __len__(self) -> int:
         return len(self.files)
