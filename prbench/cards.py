@@ -80,17 +80,33 @@ def load_card_file(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict:
         raise CardError(f"{path}: base: must be a file name or a list of file names, not {bases!r}")
     merged: dict = {}
     for b in bases:
-        bpath = (path.parent / b)
-        if not bpath.suffix:
-            bpath = bpath.with_suffix(".yaml")
+        bpath = _base_path(path, b)
         if not bpath.is_file():
             raise CardError(f"{path}: base card {b!r} not found (looked for {bpath})",
-                            hint="base: paths are relative to the card's own folder")
+                            hint="base: paths are relative to the card's own folder; 'prbench:<path>' "
+                                 "names a card of prbench's card folders, e.g. prbench:methods/_base.yaml")
         inherited = load_card_file(bpath, (*_chain, path))
         for k in NOT_INHERITED:
             inherited.pop(k, None)
         merged = deep_merge(merged, inherited)
     return deep_merge(merged, data)
+
+
+def _base_path(card: Path, base: str) -> Path:
+    """``base`` relative to ``card``'s folder, or ``prbench:<path>`` relative to the card roots
+    (so a plugin's card can inherit prbench's own ``methods/_base.yaml``)."""
+    if base.startswith("prbench:"):
+        from .paths import card_roots
+
+        rel = base[len("prbench:"):].lstrip("/")
+        candidates = [r / rel for r in card_roots()]
+        for cand in candidates:
+            for p in (cand, cand.with_suffix(".yaml")):
+                if p.is_file():
+                    return p
+        return candidates[0] if candidates else Path(rel)
+    bpath = card.parent / base
+    return bpath if bpath.suffix else bpath.with_suffix(".yaml")
 
 
 def read_card_header(path: Path) -> tuple[str, list[str], dict]:
@@ -223,8 +239,18 @@ class Card:
         return key in self.data
 
 
-def _profiles_file(path: Path) -> Path:
-    return path.parent / "_profiles.yaml"
+def _profiles_file(path: Path, kind: str = "methods") -> Path:
+    """``_profiles.yaml`` beside the card, else the first one of the kind's card folders (so a
+    plugin's cards follow prbench's profiles)."""
+    own = path.parent / "_profiles.yaml"
+    if own.is_file():
+        return own
+    from .paths import card_dirs
+
+    for folder in card_dirs(kind):
+        if (folder / "_profiles.yaml").is_file():
+            return folder / "_profiles.yaml"
+    return own
 
 
 def profile_names(kind: str = "methods") -> list[str]:
@@ -253,7 +279,10 @@ def load_card(kind: str, name: str, *, profile: str | None = None,
     data["name"], data["aliases"] = entry.name, list(entry.aliases)
     own_profiles = data.pop("profiles", None) or {}
     if profile is not None:
-        pfile = _profiles_file(ref.path)
+        from .registry import REGISTRIES
+
+        kind_key = next((k for k, r in REGISTRIES.items() if r is reg), "methods")
+        pfile = _profiles_file(ref.path, kind_key if kind_key in ("methods", "datasets", "tables") else "methods")
         kind_profiles = (load_yaml(pfile) or {}) if pfile.is_file() else {}
         valid = list(kind_profiles) or list(own_profiles)
         if profile not in valid:

@@ -92,3 +92,28 @@ def test_profiles_and_overrides_on_a_registered_card(tmp_path, monkeypatch):
     assert "profiles" not in c.data
     with pytest.raises(UnknownNameError, match="unknown profile 'cpuu'"):
         load_card("methods", "toy", profile="cpuu")
+
+
+def test_prbench_base_and_kind_profiles_for_cards_outside_the_card_folders(tmp_path, monkeypatch):
+    """A plugin's card inherits prbench's own base card and follows prbench's profiles."""
+    import prbench.registry as R
+    from prbench.plugins import register_cards
+
+    fresh = R.Registry("method", builtins=R._card_loader("methods"))
+    monkeypatch.setitem(R.REGISTRIES, "methods", fresh)
+    card = write(tmp_path / "plugin_cards" / "pn_gem.yaml",
+                 {"name": "pn_gem", "base": "prbench:methods/_base.yaml",
+                  "model": {"aggregator": {"name": "gem"}}})
+    register_cards("methods", card.parent, source="plugin test")
+    c = load_card("methods", "pn_gem", profile="smoke")
+    assert c.data["model"]["aggregator"] == {"name": "gem"}
+    assert "train" in c.data and "epochs" in c.data["train"]  # inherited from methods/_base.yaml
+    smoke = load_yaml_profiles("smoke")
+    assert c.data["train"]["epochs"] == smoke["train"]["epochs"]
+
+
+def load_yaml_profiles(name):
+    from prbench.cards import load_yaml
+    from prbench.paths import card_dirs
+
+    return load_yaml(card_dirs("methods")[0] / "_profiles.yaml")[name]
