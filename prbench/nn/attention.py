@@ -84,12 +84,12 @@ class _ChunkedAttention(torch.autograd.Function):
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, chunk: int | None = None) -> torch.Tensor:
     """``softmax(q kᵀ, dim=-1) v`` for ``q, k (B, N, c)`` and ``v (B, N, C)``, memory-bounded.
 
-    ``chunk``: query rows per block (default: a ``chunk × N`` block of about 2²² scores per
-    cloud, 16 MB in float32: 1024 rows at N = 4096).
+    ``chunk``: query rows per block (default: a ``B × chunk × N`` block of about 2²⁴ scores,
+    64 MB in float32: 341 rows for 12 clouds of 4096 points).
     """
-    n = k.shape[1]
+    b, n = k.shape[0], k.shape[1]
     if chunk is None:
-        chunk = max(1, (1 << 22) // max(1, n))
+        chunk = max(1, (1 << 24) // max(1, b * n))
     return _ChunkedAttention.apply(q, k, v, int(chunk))
 
 
