@@ -36,7 +36,13 @@ def value(name, **params):
 
 
 def test_the_five_losses_are_registered():
-    assert LOSSES.names() == ["hphn_quadruplet", "lazy_quadruplet", "lazy_triplet", "quadruplet", "triplet"]
+    from prbench import losses
+
+    five = {"triplet": losses.TripletLoss, "lazy_triplet": losses.LazyTripletLoss,
+            "quadruplet": losses.QuadrupletLoss, "lazy_quadruplet": losses.LazyQuadrupletLoss,
+            "hphn_quadruplet": losses.HPHNQuadrupletLoss}
+    assert set(five) <= set(LOSSES.names())  # plugins may add more
+    assert all(LOSSES.get(name) is cls for name, cls in five.items())
     assert LOSSES.canonical("HPHN") == "hphn_quadruplet"
     assert LOSSES.canonical("lazy-quadruplet") == "lazy_quadruplet"
 

@@ -27,7 +27,8 @@ def cache():
 
 
 def test_registered_miners():
-    assert MINERS.names() == ["latent_knn", "none"]
+    assert {"latent_knn", "none"} <= set(MINERS.names())  # plugins may add more
+    assert MINERS.get("latent_knn") is LatentKNNMiner and MINERS.get("none") is RandomNegatives
     assert isinstance(build_miner("none"), RandomNegatives)
     assert isinstance(build_miner("official", hard=5, sampled=4000), LatentKNNMiner)
     with pytest.raises(PrbenchError, match="takes no parameter 'k'"):
