@@ -87,17 +87,44 @@ def _subparser(parser: argparse.ArgumentParser, command: str | None):
     return None
 
 
-def setup_logging(verbose: int, quiet: bool) -> None:
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time of the record (it may be swapped by a caller)."""
+
+    def __init__(self):
+        super().__init__()
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+def setup_logging(verbose: int, quiet: bool):
+    """Point the ``prbench`` logger at stderr; returns what to hand to `restore_logging`."""
+    root = logging.getLogger("prbench")
+    saved = (list(root.handlers), root.level, root.propagate, os.environ.get("PRBENCH_NO_PROGRESS"))
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     handler.setFormatter(logging.Formatter("%(message)s" if verbose < 2 else
                                            "%(asctime)s %(name)s %(levelname)s: %(message)s"))
-    root = logging.getLogger("prbench")
     root.handlers[:] = [handler]
     root.setLevel(level)
     root.propagate = False
     if quiet:
         os.environ.setdefault("PRBENCH_NO_PROGRESS", "1")
+    return saved
+
+
+def restore_logging(saved) -> None:
+    """Undo `setup_logging`, so that `main()` called in-process (tests, notebooks) leaves logging as it was."""
+    root = logging.getLogger("prbench")
+    root.handlers[:], level, root.propagate, no_progress = saved
+    root.setLevel(level)
+    if no_progress is None:
+        os.environ.pop("PRBENCH_NO_PROGRESS", None)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -121,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return 0
-    setup_logging(args.verbose, args.quiet)
+    saved_logging = setup_logging(args.verbose, args.quiet)
     try:
         from .paths import add_card_root
         from .plugins import import_plugin_modules
@@ -140,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # `prbench list | head`
         return 0
+    finally:
+        restore_logging(saved_logging)
 
 
 if __name__ == "__main__":  # pragma: no cover
