@@ -127,8 +127,31 @@ def restore_logging(saved) -> None:
         os.environ.pop("PRBENCH_NO_PROGRESS", None)
 
 
+_GLOBAL_FLAGS = {"-q", "--quiet", "-v", "-vv", "-vvv", "--verbose"}
+_GLOBAL_WITH_VALUE = {"--cards", "--plugin"}
+
+
+def _global_options_after_command(argv: list[str]) -> list[str]:
+    """``prbench -q run ...`` means ``prbench run -q ...``: the general options belong to every
+    subcommand, so ones given before it are moved after it."""
+    moved, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _GLOBAL_FLAGS or any(a.startswith(f + "=") for f in _GLOBAL_WITH_VALUE):
+            moved.append(a)
+            i += 1
+        elif a in _GLOBAL_WITH_VALUE and i + 1 < len(argv):
+            moved += argv[i:i + 2]
+            i += 2
+        else:
+            break
+    if not moved or i >= len(argv) or argv[i].startswith("-"):
+        return argv
+    return [argv[i], *moved, *argv[i + 1:]]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = _global_options_after_command(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     # an unknown subcommand: say what the valid ones are and the closest one
     first = next((a for a in argv if not a.startswith("-")), None)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -246,3 +246,58 @@ def caption_for(spec: TableSpec, *, profile: str, data: str, seeds: Iterable[int
     return (f"*Measured: protocol `{spec.protocol}`, profile `{profile}`, data: {data}, "
             f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}), "
             f"code {code}. Paper: the published numbers (real data, paper setting).*")
+
+
+# -- from specs to runs ---------------------------------------------------------------------------
+
+def experiments(spec: TableSpec, profile: str, seeds: Sequence[int]) -> dict[Variant, list]:
+    """The experiments (one per seed) behind each measured variant of a table."""
+    from .runner import experiment
+
+    out: dict[Variant, list] = {}
+    for v in spec.measured_variants():
+        out[v] = [experiment(v.method, spec.protocol, profile, v.overrides, seed=s) for s in seeds]
+    return out
+
+
+def measured_lookup(variant_experiments: dict[Variant, list], metrics: dict, dataset_map: dict[str, str]) -> Lookup:
+    """``metrics[(experiment, dataset)]`` is a stored metrics dict, or a string saying why not."""
+
+    def lookup(variant: Variant, dataset: str):
+        stored = dataset_map.get(dataset, dataset)
+        values: dict[str, Measured] = {}
+        for exp in variant_experiments.get(variant, []):
+            got = metrics.get((exp, stored))
+            if got is None or isinstance(got, str):
+                return got or f"no stored run for {exp.describe()}"
+            for m in ("recall_at_1pct", "recall_at_1"):
+                values.setdefault(m, Measured([], []))
+                values[m].values.append(float(got[m]))
+                values[m].run_ids.append(got.get("run_id", ""))
+        return values or "no stored run"
+
+    return lookup
+
+
+def recall_curves_figure(curves: list[dict], path, title: str) -> None:
+    """Recall@N for N = 1..25 per dataset, one line per method (the paper's Fig. 5), seaborn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+    import seaborn as sns
+
+    from .io import atomic_save
+
+    rows = [{"dataset": c["dataset"], "method": c["method"], "N": n + 1, "recall": r}
+            for c in curves for n, r in enumerate(c["recall_at_n"])]
+    df = pd.DataFrame(rows)
+    sns.set_theme(style="whitegrid", context="paper")
+    g = sns.relplot(data=df, x="N", y="recall", hue="method", col="dataset", kind="line", marker="o",
+                    markersize=3, errorbar="sd", height=2.8, aspect=1.0, facet_kws={"sharey": False})
+    g.set_axis_labels("N (top-N retrieved)", "average recall @N (%)")
+    g.set_titles("{col_name}")
+    g.figure.suptitle(title, y=1.04, fontsize=9)
+    atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
+    plt.close(g.figure)

@@ -1,0 +1,134 @@
+"""``prbench run``: train what is missing (or reuse it), evaluate, print the table."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+HELP = "train (or reuse) methods, evaluate them on datasets, print AR@1% and AR@1"
+DESCRIPTION = """Train each method on the protocol's training sets, or reuse the finished run with the
+same resolved card, data and code version (an unfinished one resumes from its last checkpoint);
+embed the evaluation sets, evaluate with the PointNetVLAD protocol, store everything under
+results/runs/ and print AR@1% and AR@1 per dataset with their mean (and the spread over seeds).
+
+examples:
+  prbench run --methods soe,pcan --datasets oxford,bd --synthetic --profile smoke
+  prbench run --methods soe,pcan --datasets oxford,bd --data-root /data/benchmark_datasets
+  prbench run --methods pn_vlad --loss hphn_quadruplet --seeds 3 --synthetic --dry-run
+"""
+
+log = logging.getLogger("prbench.run")
+
+
+def add_data_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("data")
+    g.add_argument("--synthetic", action="store_true",
+                   help="run on the synthetic stand-in (generated on first use; the size follows the "
+                        "profile: smoke, cpu, or full for paper); real names map to their twins")
+    g.add_argument("--data-root", default=None, metavar="ROOT",
+                   help="the real benchmark_datasets folder (default: $PRBENCH_DATA_ROOT, then the data "
+                        "home); with --synthetic, a tree written by prbench synth")
+    g.add_argument("--results", default=None, metavar="DIR",
+                   help="results folder holding the run store (default: results/ of the checkout, or "
+                        "$PRBENCH_RESULTS)")
+    g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--methods", required=True, help="comma-separated method cards (prbench list methods)")
+    p.add_argument("--datasets", default=None,
+                   help="comma-separated evaluation sets (default: the protocol's four); aliases us, ra, bd")
+    p.add_argument("--protocol", default="baseline", help="baseline (Oxford) or refine (Oxford, U.S., R.A.)")
+    p.add_argument("--profile", default=None,
+                   help="paper, cpu or smoke (default: paper with a CUDA device, else cpu)")
+    p.add_argument("--loss", default=None, help="train every method with this loss (prbench list losses)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a card key for every method, e.g. --set loss.margin=0.6")
+    p.add_argument("--seeds", type=int, default=1, metavar="N", help="train N seeds (0..N-1) per method")
+    p.add_argument("--dry-run", action="store_true", help="print the plan (train, resume, reuse) and stop")
+    add_data_arguments(p)
+
+
+def resolve_profile(profile: str | None, device: str) -> str:
+    from ..errors import UnknownNameError
+    from ..runner import PROFILES, default_profile
+
+    if profile is None:
+        profile, why = default_profile(device)
+        log.info("profile %s: %s (choose with --profile)", profile, why)
+        return profile
+    if profile not in PROFILES:
+        raise UnknownNameError("profile", profile, PROFILES)
+    return profile
+
+
+def resolve_data(args: argparse.Namespace, profile: str):
+    from ..data.sources import resolve_source
+    from ..runner import PROFILE_SYNTHETIC_SIZE
+
+    source = resolve_source(args.data_root, synthetic=args.synthetic, size=PROFILE_SYNTHETIC_SIZE[profile])
+    log.info("data: %s", source.describe())
+    return source
+
+
+def open_store(args: argparse.Namespace):
+    from ..paths import default_results_dir
+    from ..store import RunStore
+
+    store = RunStore(args.results or default_results_dir())
+    store.check_writable()
+    return store
+
+
+def format_plan(planned) -> str:
+    from tabulate import tabulate
+
+    rows = []
+    for p in planned:
+        est = "–" if p.estimate_s is None else (f"{p.estimate_s / 60:.1f} min" if p.estimate_s >= 60
+                                                 else f"{p.estimate_s:.0f} s")
+        rows.append([p.experiment.describe(), p.state, p.run.run_id if p.run else "(new)", est])
+    return tabulate(rows, headers=["experiment", "action", "run", "training time (estimate)"])
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..data.sources import dataset_names, protocol as get_protocol
+    from ..errors import PrbenchError
+    from ..registry import DATASETS, METHODS
+    from ..runner import Row, Runner, experiment, summary_table
+
+    # every name first, before any work
+    methods = METHODS.resolve_list(args.methods)
+    proto = get_protocol(args.protocol)
+    if args.seeds < 1:
+        raise PrbenchError(f"--seeds must be at least 1, got {args.seeds}")
+    wanted = DATASETS.resolve_list(args.datasets) if args.datasets else list(proto["evaluate"])
+    profile = resolve_profile(args.profile, args.device)
+    exps = [experiment(m, proto["name"], profile, args.overrides, loss=args.loss, seed=s)
+            for m in methods for s in range(args.seeds)]
+    store = open_store(args)
+
+    source = resolve_data(args, profile)
+    datasets = dataset_names(wanted, synthetic=source.synthetic)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet)
+    planned = [runner.plan(e) for e in exps]
+    print(format_plan(planned))
+    if args.dry_run:
+        return 0
+
+    t0 = time.perf_counter()
+    rows: dict[str, Row] = {}
+    for e in exps:
+        _, metrics = runner.run(e, datasets)
+        row = rows.setdefault(e.method, Row(e.method))
+        for d in datasets:
+            m = metrics[d]
+            row.per_dataset.setdefault(d, []).append((m["recall_at_1pct"], m["recall_at_1"]))
+    print()
+    print(f"protocol {proto['name']}, profile {profile}, {source.describe()}, "
+          f"{args.seeds} seed{'s' if args.seeds > 1 else ''}" + (f", --set {' '.join(args.overrides)}" if args.overrides else "")
+          + (f", loss {args.loss}" if args.loss else ""))
+    print(summary_table(list(rows.values()), datasets))
+    print(f"\n{time.perf_counter() - t0:.1f} s; runs in {store.root}")
+    return 0

@@ -1,0 +1,135 @@
+"""``prbench tables``: regenerate the paper's tables from the run store (training what is missing)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+from .run import add_data_arguments, open_store, resolve_data, resolve_profile
+
+HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
+DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinement, ablation, loss,
+dimension, margin) from stored runs, training (or resuming) the runs that are missing: cells shared
+between tables are trained once. Writes <results>/<table>.md and .csv (measured beside the paper's
+numbers) and <results>/figures/recall_at_n_<protocol>.png.
+
+examples:
+  prbench tables --synthetic --profile smoke
+  prbench tables --tables baseline,ablation --synthetic --profile cpu
+  prbench tables --data-root /data/benchmark_datasets --profile paper --seeds 3
+"""
+
+log = logging.getLogger("prbench.tables")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tables", default=None, help="comma-separated tables (default: all; prbench list tables)")
+    p.add_argument("--profile", default=None, help="paper, cpu or smoke (default: paper with CUDA, else cpu)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds per cell (0..N-1)")
+    p.add_argument("--dry-run", action="store_true", help="print the runs to train, resume or reuse, then stop")
+    p.add_argument("--stored-only", action="store_true",
+                   help="train nothing: render what the store has, missing cells as '–'")
+    add_data_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    import csv
+    import io
+
+    from ..data.sources import dataset_names
+    from ..errors import PrbenchError
+    from ..io import atomic_write_text
+    from ..registry import TABLES
+    from ..runner import Runner
+    from ..store import code_version
+    from ..tables import caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure, render
+    from .run import format_plan
+
+    names = TABLES.resolve_list(args.tables) if args.tables else TABLES.names()
+    if args.seeds < 1:
+        raise PrbenchError(f"--seeds must be at least 1, got {args.seeds}")
+    profile = resolve_profile(args.profile, args.device)
+    seeds = list(range(args.seeds))
+    specs = [load_spec(n) for n in names]
+    per_table = {s.name: experiments(s, profile, seeds) for s in specs}   # every card checked here
+    store = open_store(args)
+    source = resolve_data(args, profile)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet)
+
+    # one entry per distinct run (identity), with the union of datasets it is evaluated on
+    needed: dict[str, tuple] = {}
+    for spec in specs:
+        stored = dict(zip(spec.datasets, dataset_names(spec.datasets, synthetic=source.synthetic)))
+        for exps in per_table[spec.name].values():
+            for e in exps:
+                plan = runner.plan(e)
+                rid = run_key(plan.identity)
+                entry = needed.setdefault(rid, (plan, set()))
+                entry[1].update(stored.values())
+    plans = [p for p, _ in needed.values()]
+    print(format_plan(plans))
+    print(f"{len(plans)} distinct runs for {len(specs)} table{'s' if len(specs) != 1 else ''}")
+    if args.dry_run:
+        return 0
+
+    t0 = time.perf_counter()
+    metrics: dict = {}
+    for plan, datasets in needed.values():
+        exp = plan.experiment
+        if args.stored_only and plan.state != "reuse":
+            for d in datasets:
+                metrics[(exp, d)] = f"not trained yet: {exp.describe()} (run without --stored-only)"
+            continue
+        run_ = runner.ensure_trained(exp)
+        for d in sorted(datasets):
+            m = dict(runner.evaluate(run_, exp, d))
+            m["run_id"] = run_.run_id
+            metrics[(exp, d)] = m
+    # experiments identical across tables share the metrics of their one run
+    for spec in specs:
+        for exps in per_table[spec.name].values():
+            for e in exps:
+                rid = run_key(runner.identity(e))
+                plan = needed[rid][0]
+                for d in needed[rid][1]:
+                    metrics.setdefault((e, d), metrics.get((plan.experiment, d)))
+
+    out = store.results_dir
+    data_desc = (f"synthetic stand-in ({source.size or 'custom'} size), not the real benchmark"
+                 if source.synthetic else f"real benchmark at {source.root}")
+    code = code_version()
+    curves: dict[str, list] = {}
+    for spec in specs:
+        dmap = dict(zip(spec.datasets, dataset_names(spec.datasets, synthetic=source.synthetic)))
+        cells = collect(spec, measured_lookup(per_table[spec.name], metrics, dmap))
+        md, rows = render(spec, cells, caption_for(spec, profile=profile, data=data_desc, seeds=seeds, code=code))
+        atomic_write_text(out / f"{spec.name}.md", md)
+        buf = io.StringIO()
+        if rows:
+            w = csv.DictWriter(buf, fieldnames=list(rows[0]) + ["profile", "data", "code_version"])
+            w.writeheader()
+            for r in rows:
+                w.writerow({**r, "profile": profile, "data": data_desc, "code_version": code})
+        atomic_write_text(out / f"{spec.name}.csv", buf.getvalue())
+        print(f"wrote {out / (spec.name + '.md')} and .csv")
+        if spec.name in ("baseline", "refinement"):
+            for v, exps in per_table[spec.name].items():
+                for e in exps:
+                    for d, stored in dmap.items():
+                        m = metrics.get((e, stored))
+                        if isinstance(m, dict):
+                            curves.setdefault(spec.protocol, []).append(
+                                {"dataset": stored, "method": v.key, "recall_at_n": m["recall_at_n"]})
+    for protocol, cs in curves.items():
+        path = out / "figures" / f"recall_at_n_{protocol}.png"
+        recall_curves_figure(cs, path, f"Average recall @N, {protocol} protocol, profile {profile}, {data_desc}")
+        print(f"wrote {path}")
+    print(f"{time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def run_key(identity: dict) -> str:
+    from ..store import run_id_of
+
+    return run_id_of(identity)

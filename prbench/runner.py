@@ -1,0 +1,309 @@
+"""Experiments: train what is missing, reuse what is stored, evaluate, collect.
+
+An :class:`Experiment` is one trained model: a method card, its ``--set`` overrides, a protocol, a
+profile and a seed. The :class:`Runner` maps it to a run of the store (the run id hashes everything
+that determines the result), trains it under the run's lock when it is not finished (resuming from
+its last checkpoint when one exists), and evaluates it on evaluation sets, storing descriptors and
+metrics atomically. ``prbench run``, ``prbench train`` and ``prbench tables`` all go through here,
+so a cell shared between tables is trained once.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from .cards import Card, load_card
+from .errors import PrbenchError
+from .io import atomic_save
+from .store import STATUS_TRAINED, Run, RunStore, environment, run_identity
+
+log = logging.getLogger("prbench.run")
+
+#: the synthetic tree that goes with each profile when --synthetic names no tree
+PROFILE_SYNTHETIC_SIZE = {"smoke": "smoke", "cpu": "cpu", "paper": "full"}
+PROFILES = tuple(PROFILE_SYNTHETIC_SIZE)
+
+
+def default_profile(device: str | None = "auto") -> tuple[str, str]:
+    """``paper`` where CUDA is present, ``cpu`` otherwise, and why."""
+    import torch
+
+    if device not in (None, "auto") and not str(device).startswith("cuda"):
+        return "cpu", f"--device {device} is not a GPU"
+    if torch.cuda.is_available():
+        return "paper", f"a CUDA device is present ({torch.cuda.get_device_name(0)})"
+    return "cpu", "no CUDA device is present (the paper profile would take days on a CPU)"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    method: str                       # canonical method name
+    protocol: str                     # baseline | refine
+    profile: str
+    overrides: tuple[str, ...] = ()
+    seed: int = 0
+
+    def card(self) -> Card:
+        return load_card("methods", self.method, profile=self.profile, overrides=list(self.overrides))
+
+    def describe(self) -> str:
+        extra = f" [{', '.join(self.overrides)}]" if self.overrides else ""
+        return f"{self.method}{extra} {self.protocol}/{self.profile} seed {self.seed}"
+
+
+def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str] = (), *,
+               loss: str | None = None, seed: int = 0) -> Experiment:
+    """An experiment with every name resolved and the card checked (a typo fails here)."""
+    from .data.sources import protocol as get_protocol
+    from .registry import LOSSES, METHODS
+
+    method = METHODS.canonical(method)
+    proto = get_protocol(protocol)["name"]
+    ovs = list(overrides)
+    if loss is not None:
+        ovs.append(f"loss.name={LOSSES.canonical(loss)}")
+    exp = Experiment(method, proto, profile, tuple(ovs), int(seed))
+    card = exp.card()  # unknown keys, wrong types, unknown profile: fail now
+    LOSSES.canonical(card.get("loss.name"))
+    return exp
+
+
+@dataclass
+class Planned:
+    experiment: Experiment
+    card: Card
+    identity: dict
+    run: Run | None        # the existing run, if any
+    state: str             # "reuse" | "resume" | "train"
+    estimate_s: float | None = None
+
+
+class Runner:
+    """Trains and evaluates experiments on one benchmark tree, into one run store."""
+
+    def __init__(self, source, store: RunStore, *, device: str | None = "auto", progress: bool = True,
+                 checkpoint_minutes: float = 10.0):
+        self.source = source
+        self.store = store
+        self.device = device
+        self.progress = progress
+        self.checkpoint_minutes = checkpoint_minutes
+        self._training: dict[str, Any] = {}
+        self._validation: dict[str, Any] = {}
+        self._evaluation: dict[str, Any] = {}
+
+    # -- data ---------------------------------------------------------------------------------
+    def training_set(self, protocol: str):
+        if protocol not in self._training:
+            from .data.queries import training_set
+
+            self._training[protocol] = training_set(self.source, protocol, progress=self.progress)
+        return self._training[protocol]
+
+    def validation_set(self, protocol: str):
+        if protocol not in self._validation:
+            from .data.queries import validation_set
+
+            try:
+                vs = validation_set(self.source, protocol, progress=self.progress)
+            except PrbenchError as e:
+                log.warning("no validation loss for %s: %s", protocol, e.message)
+                vs = None
+            self._validation[protocol] = vs if vs is not None and len(vs) else None
+        return self._validation[protocol]
+
+    def evaluation_set(self, dataset: str):
+        if dataset not in self._evaluation:
+            from .data.queries import evaluation_set
+
+            self._evaluation[dataset] = evaluation_set(self.source, dataset, progress=self.progress)
+        return self._evaluation[dataset]
+
+    # -- planning -----------------------------------------------------------------------------
+    def identity(self, exp: Experiment, card: Card | None = None) -> dict:
+        card = card or exp.card()
+        ts = self.training_set(exp.protocol)
+        return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=ts.data_hash,
+                            seed=exp.seed)
+
+    def plan(self, exp: Experiment) -> Planned:
+        from .store import run_id_of
+
+        card = exp.card()
+        ident = self.identity(exp, card)
+        run = self.store.find(run_id_of(ident), exp.protocol)
+        if run is not None and run.trained:
+            state = "reuse"
+        elif run is not None and any(run.checkpoint_dir.glob("step-*.ckpt")):
+            state = "resume"
+        else:
+            state = "train"
+        return Planned(exp, card, ident, run, state, None if state == "reuse" else self.estimate(exp, card))
+
+    def estimate(self, exp: Experiment, card: Card) -> float | None:
+        """Seconds to train, from finished runs of the same method and profile in the store."""
+        rates = []
+        for r in self.store.runs():
+            m = r.manifest
+            if r.trained and m.get("method") == exp.method and m.get("profile") == exp.profile \
+                    and m.get("train_seconds") and m.get("steps"):
+                rates.append(float(m["train_seconds"]) / float(m["steps"]))
+        if not rates:
+            return None
+        steps = self.steps_of(exp, card)
+        return None if steps is None else float(np.median(rates)) * steps
+
+    def steps_of(self, exp: Experiment, card: Card) -> int | None:
+        tr = card.data.get("train", {})
+        n = len(self.training_set(exp.protocol))
+        limit = tr.get("max_queries_per_epoch") or n
+        per_epoch = min(n, limit) // max(1, int(tr.get("queries_per_batch", 1)))
+        return int(per_epoch * int(tr.get("epochs", 1)))
+
+    # -- training -----------------------------------------------------------------------------
+    def open(self, exp: Experiment, card: Card, ident: dict) -> Run:
+        ts = self.training_set(exp.protocol)
+        return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=exp.seed,
+                               overrides=list(exp.overrides), card=card.data, data_hash=ts.data_hash,
+                               data=self.source.describe(), data_root=str(self.source.root),
+                               synthetic=self.source.synthetic, environment=environment(str(self.device)))
+
+    def ensure_trained(self, exp: Experiment, *, max_steps: int | None = None, resume: bool = True) -> Run:
+        """The finished run of ``exp``: stored, or trained now (resuming an interrupted one)."""
+        from .train import train
+
+        card = exp.card()
+        ident = self.identity(exp, card)
+        run = self.open(exp, card, ident)
+        with self.store.lock(run):
+            run = self.store.load(run.path)  # another process may have finished it meanwhile
+            if run.trained and max_steps is None:
+                log.info("reusing %s (%s)", exp.describe(), run.path)
+                return run
+            log.info("training %s -> %s", exp.describe(), run.path)
+            t0 = time.perf_counter()
+            result = train(card, self.training_set(exp.protocol), self.source.root, run.path,
+                           validation_set=self.validation_set(exp.protocol), device=self.device,
+                           seed=exp.seed, resume=resume, progress=self.progress,
+                           checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
+            wall = time.perf_counter() - t0
+            if result.complete:
+                clouds = sum(h.get("clouds", 0) for h in result.history)
+                run.write_manifest(status=STATUS_TRAINED, checkpoint=str(result.checkpoint),
+                                   steps=result.steps, history=result.history,
+                                   train_seconds=round(wall, 2) if not run.manifest.get("train_seconds")
+                                   else run.manifest["train_seconds"] + round(wall, 2),
+                                   clouds_per_second=round(clouds / wall, 2) if wall > 0 and clouds else None)
+            else:
+                run.write_manifest(checkpoint=str(result.checkpoint), steps=result.steps)
+            self._model_cache = (run.path, result.model)
+        return run
+
+    # -- evaluation ---------------------------------------------------------------------------
+    def _model(self, run: Run, card: Card):
+        cached = getattr(self, "_model_cache", None)
+        if cached is not None and cached[0] == run.path:
+            return cached[1]
+        from .train import load_checkpoint
+
+        model, _ = load_checkpoint(run.checkpoint_dir, card)
+        self._model_cache = (run.path, model)
+        return model
+
+    def evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
+        """Metrics of a trained run on one evaluation set (stored, or computed now)."""
+        from .embed import embed
+        from .evaluate import average_recall
+
+        es = self.evaluation_set(dataset)
+        stored = run.metrics(es.dataset)
+        if stored is not None and stored.get("evaluation_hash") == es.data_hash \
+                and stored.get("checkpoint") == run.manifest.get("checkpoint"):
+            return stored
+        if not run.trained:
+            raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
+        card = exp.card()
+        model = self._model(run, card)
+        t0 = time.perf_counter()
+        files = [f for run_files in es.database_files for f in run_files]
+        log.info("embedding %s: %d submaps", es.dataset, len(files))
+        desc = embed(model, self.source.root, files, batch_size=int(card.get("eval.batch_size", 16)),
+                     device=self.device, progress=self.progress)
+        lens = [len(f) for f in es.database_files]
+        offsets = np.concatenate([[0], np.cumsum(lens)])
+        database = [desc[offsets[m]:offsets[m + 1]] for m in range(len(lens))]
+        # the queries are rows of their own run's database: same clouds, same descriptors (eval mode)
+        if any((rows < 0).any() for rows in es.query_rows):
+            qfiles = [f for qf in es.query_files for f in qf]
+            qdesc = embed(model, self.source.root, qfiles, batch_size=int(card.get("eval.batch_size", 16)),
+                          device=self.device, progress=self.progress)
+            qoff = np.concatenate([[0], np.cumsum([len(q) for q in es.query_files])])
+            queries = [qdesc[qoff[n]:qoff[n + 1]] for n in range(len(es.query_files))]
+        else:
+            queries = [database[n][rows] for n, rows in enumerate(es.query_rows)]
+        seconds = time.perf_counter() - t0
+        result = average_recall(database, queries, es)
+        atomic_save(run.descriptors_path(es.dataset),
+                    lambda f: np.savez_compressed(f, descriptors=desc, run_lengths=np.asarray(lens),
+                                                  runs=np.asarray(es.runs)))
+        metrics = {
+            "dataset": es.dataset, "evaluation_hash": es.data_hash,
+            "checkpoint": run.manifest.get("checkpoint"), "num_database": int(sum(lens)),
+            "num_queries": int(es.num_queries), "embed_seconds": round(seconds, 2),
+            "clouds_per_second": round(len(files) / seconds, 2) if seconds > 0 else None,
+            **result.to_dict(),
+        }
+        run.write_metrics(es.dataset, metrics)
+        return metrics
+
+    def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[Run, dict[str, dict]]:
+        run = self.ensure_trained(exp)
+        return run, {d: self.evaluate(run, exp, d) for d in datasets}
+
+
+@dataclass
+class Row:
+    """One method (over seeds) in the printed summary."""
+
+    label: str
+    per_dataset: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # (AR@1%, AR@1)
+
+
+def summary_table(rows: Sequence[Row], datasets: Sequence[str]) -> str:
+    """AR@1% and AR@1 per dataset and their mean; mean ± std over seeds where there are several."""
+    from tabulate import tabulate
+
+    def fmt(vals: list[float]) -> str:
+        if not vals:
+            return "–"
+        if len(vals) == 1:
+            return f"{vals[0]:.2f}"
+        return f"{np.mean(vals):.2f} ± {np.std(vals, ddof=1):.2f}"
+
+    headers = ["method"]
+    for d in datasets:
+        headers += [f"{d} AR@1%", f"{d} AR@1"]
+    headers += ["mean AR@1%", "mean AR@1"]
+    body = []
+    for r in rows:
+        line = [r.label]
+        seeds = max((len(v) for v in r.per_dataset.values()), default=0)
+        for d in datasets:
+            vals = r.per_dataset.get(d, [])
+            line += [fmt([a for a, _ in vals]), fmt([b for _, b in vals])]
+        # the mean over datasets, per seed, then over seeds
+        means1p, means1 = [], []
+        for s in range(seeds):
+            got = [r.per_dataset[d][s] for d in datasets if len(r.per_dataset.get(d, [])) > s]
+            if len(got) == len(datasets):
+                means1p.append(float(np.mean([a for a, _ in got])))
+                means1.append(float(np.mean([b for _, b in got])))
+        line += [fmt(means1p), fmt(means1)]
+        body.append(line)
+    return tabulate(body, headers=headers, tablefmt="github", disable_numparse=True)
