@@ -9,14 +9,18 @@ paper:
   summary: the method cards as published (4096 points, 1024-d local features, K = 64, D = 256, 20 epochs)
 
 cpu:
-  summary: a few minutes per method on 2 CPU cores with the synthetic tree at --size cpu (1,024 training submaps)
+  summary: minutes per method on one CPU core with the synthetic tree at --size cpu (1,024 training submaps, 1,024 tuples per run)
   model: {num_points: 256, local_dim: 64, clusters: 8, output_dim: 32}
   train:
-    epochs: 3
+    # 2 epochs of 512 training queries: the six tables (16 runs, PCAN and PN++VLAD ~1 s a step)
+    # fit in about 1.5 hours of one core; measured AR@1% of pn_vlad on synth-oxford: 27.5
+    # untrained, 42.6 after 3 epochs of all 1,024 queries
+    epochs: 2
+    max_queries_per_epoch: 512
     negatives: 8
     lr: 1.0e-4            # measured: 5e-4 overfits these short runs (recall below the untrained network)
     bn_decay: {unscheduled: 0.9}   # loupe NetVLAD's 0.999 would leave the running averages at their start
-    mining: {start_epoch: 2, refresh_every: 256, refresh_offset: 29, sampled: 400, hard: 4}
+    mining: {start_epoch: 1, refresh_every: 256, refresh_offset: 29, sampled: 400, hard: 4}
     validation: {every: 0, batches: 5}
   eval: {batch_size: 64}
 

@@ -185,9 +185,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             log.exception("traceback:")
         print(f"prbench: error: {e}", file=sys.stderr)
         return e.exit_code
-    except KeyboardInterrupt:
-        print("prbench: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        ckpt = getattr(e, "checkpoint", None)   # prbench.train.TrainingInterrupted saved one first
+        print("prbench: interrupted" + (f"; checkpoint {ckpt} saved, run the same command again to continue"
+                                        if ckpt else ""), file=sys.stderr)
+        return 128 + int(getattr(e, "signum", 2))
     except BrokenPipeError:  # `prbench list | head`
         return 0
     finally:

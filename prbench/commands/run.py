@@ -33,6 +33,32 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
                    help="results folder holding the run store (default: results/ of the checkout, or "
                         "$PRBENCH_RESULTS)")
     g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
+    g.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch CPU threads (default: $PRBENCH_THREADS, else torch's choice, one per core); "
+                        "on a machine whose cores are busy with other work, 1 is often several times faster")
+
+
+def apply_threads(threads: int | None) -> None:
+    """``--threads`` (or ``PRBENCH_THREADS``) for torch's intra-op pool."""
+    import os
+
+    from ..errors import PrbenchError
+
+    where = "--threads"
+    if threads is None and os.environ.get("PRBENCH_THREADS"):
+        where = "PRBENCH_THREADS"
+        try:
+            threads = int(os.environ["PRBENCH_THREADS"])
+        except ValueError:
+            raise PrbenchError(f"PRBENCH_THREADS={os.environ['PRBENCH_THREADS']!r} is not a whole number",
+                               hint="set it to the number of CPU threads torch may use, e.g. 1") from None
+    if threads is None:
+        return
+    if threads < 1:
+        raise PrbenchError(f"{where} must be at least 1, got {threads}")
+    import torch
+
+    torch.set_num_threads(threads)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -108,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
     exps = [experiment(m, proto["name"], profile, args.overrides, loss=args.loss, seed=s)
             for m in methods for s in range(args.seeds)]
     store = open_store(args)
+    apply_threads(args.threads)
 
     source = resolve_data(args, profile)
     datasets = dataset_names(wanted, synthetic=source.synthetic)

@@ -6,7 +6,7 @@ import argparse
 import logging
 import time
 
-from .run import add_data_arguments, open_store, resolve_data, resolve_profile
+from .run import add_data_arguments, apply_threads, open_store, resolve_data, resolve_profile
 
 HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
 DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinement, ablation, loss,
@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     specs = [load_spec(n) for n in names]
     per_table = {s.name: experiments(s, profile, seeds) for s in specs}   # every card checked here
     store = open_store(args)
+    apply_threads(args.threads)
     source = resolve_data(args, profile)
     runner = Runner(source, store, device=args.device, progress=not args.quiet)
 
