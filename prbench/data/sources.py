@@ -46,7 +46,11 @@ def resolve_source(data_root: str | os.PathLike | Source | None = None, *, synth
         return data_root
     if synthetic:
         if data_root is not None and str(data_root) != "":
-            return Source(find_data_root(data_root), True, None, None)
+            from .synthetic import tree_info
+
+            root = find_data_root(data_root)
+            info = tree_info(root) or {}       # a tree written by prbench synth says its size and seed
+            return Source(root, True, info.get("size"), info.get("seed"))
         if size not in SIZES:
             raise UnknownNameError("synthetic size", size, SIZES)
         from .synthetic import ensure_tree

@@ -1,0 +1,131 @@
+"""``prbench regress``: fail when a change lowers recall (CI runs it at the smoke profile)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+from .run import add_data_arguments, apply_threads, open_store, resolve_data
+
+HELP = "check recall against the stored reference (non-zero exit when a cell drops or goes missing)"
+DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare AR@1% and AR@1 with the
+reference CSV: every registered method (built-in and plugin) trained at the profile with seed 0 on
+the synthetic benchmark's baseline protocol and evaluated on synth-oxford, plus the evaluator on
+the descriptors released by the PointNetVLAD, PCAN, LPD-Net and MinkLoc3D authors (when
+shared/data/released-descriptors is present). Exit 1 when a cell drops by more than the tolerance
+or a reference cell is not measured; a cell that improves is reported, not failed. --update
+rewrites the reference and says what changed.
+
+examples:
+  prbench regress                       # smoke profile, results/reference/smoke.csv
+  prbench regress --methods soe,pcan
+  prbench regress --update              # after an intended change of the numbers
+"""
+
+log = logging.getLogger("prbench.regress")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..regress import DEFAULT_TOLERANCE
+
+    p.add_argument("--profile", default="smoke", help="paper, cpu or smoke (default smoke)")
+    p.add_argument("--reference", default=None, metavar="CSV",
+                   help="the reference (default: <results>/reference/<profile>.csv)")
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="POINTS",
+                   help=f"AR points a cell may drop (default {DEFAULT_TOLERANCE:g}, measured over seeds)")
+    p.add_argument("--update", action="store_true", help="rewrite the reference with what is measured now")
+    p.add_argument("--methods", default=None, help="only these methods (default: every registered method)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a card key for every method (e.g. to check that a broken one is caught)")
+    p.add_argument("--released", default=None, metavar="DIR",
+                   help="released descriptors folder (default: $PRBENCH_SHARED/data/released-descriptors "
+                        "or ../shared/data/released-descriptors beside the checkout)")
+    add_data_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from ..data.sources import dataset_names
+    from ..errors import PrbenchError
+    from ..regress import (DATASET, Cell, compare, format_outcomes, method_source, read_reference,
+                           released_cells, released_dir, write_reference)
+    from ..registry import METHODS
+    from ..runner import PROFILES, Runner, experiment
+    from ..store import code_version
+    from ..errors import UnknownNameError
+
+    if args.profile not in PROFILES:
+        raise UnknownNameError("profile", args.profile, PROFILES)
+    if args.tolerance < 0:
+        raise PrbenchError(f"--tolerance must be at least 0, got {args.tolerance}")
+    methods = METHODS.resolve_list(args.methods) if args.methods else METHODS.names()
+    exps = [experiment(m, "baseline", args.profile, args.overrides, seed=0) for m in methods]
+    store = open_store(args)
+    ref_path = Path(args.reference) if args.reference else store.results_dir / "reference" / f"{args.profile}.csv"
+    reference = read_reference(ref_path) if (ref_path.is_file() or not args.update) else {}
+    released = released_dir(args.released)
+    # one thread unless told: a different intra-op split changes the float reductions and so the
+    # training trajectory (measured: pn_vlad at smoke, 36.46 with 2 busy threads, 40.03 with one)
+    import os
+
+    apply_threads(args.threads if args.threads is not None or os.environ.get("PRBENCH_THREADS") else 1)
+    if not args.synthetic and args.data_root is None:
+        args.synthetic = True          # the method cells run on the synthetic stand-in unless told
+    source = resolve_data(args, args.profile)
+    (dataset,) = dataset_names([DATASET], synthetic=source.synthetic)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet)
+
+    t0 = time.perf_counter()
+    measured: dict[str, Cell] = {}
+    code = code_version()
+    bar = tqdm(exps, desc="regress", unit="cell", disable=args.quiet)
+    for e in bar:
+        bar.set_postfix_str(e.method)
+        run_, metrics = runner.run(e, [dataset])
+        m = metrics[dataset]
+        name = f"{e.method}/{dataset}"
+        measured[name] = Cell(name, "method", e.method, dataset, e.protocol, e.profile, e.seed, method_source(e.method),
+                              round(float(m["recall_at_1pct"]), 2), round(float(m["recall_at_1"]), 2),
+                              run_.run_id, code)
+    skipped: dict[str, str] = {}
+    if released is not None:
+        measured.update(released_cells(released))
+    for name, ref in reference.items():
+        if name in measured:
+            continue
+        if ref.kind == "released" and released is None:
+            skipped[name] = "released descriptors not on this machine (--released DIR)"
+        elif ref.kind == "method" and ref.method not in METHODS and ref.source != "built-in":
+            skipped[name] = f"plugin method not installed ({ref.source})"
+        elif ref.kind == "method" and args.methods and ref.method not in methods:
+            skipped[name] = "not selected (--methods)"
+
+    outcomes = compare(reference, measured, skipped, args.tolerance)
+    label = "" if not args.overrides else f", --set {' '.join(args.overrides)}"
+    print(f"\nregression check: profile {args.profile}, {source.describe()}, reference {ref_path}{label}")
+    print(format_outcomes(outcomes, args.tolerance))
+    print(f"{time.perf_counter() - t0:.1f} s")
+
+    if args.update:
+        if args.overrides:
+            raise PrbenchError("--update with --set would record a modified method as the reference",
+                               hint="drop --set, or pass --reference to write somewhere else")
+        kept = {n: reference[n] for n in skipped if n in reference}     # cells that cannot be measured here
+        write_reference(ref_path, {**kept, **measured}.values())
+        changed = [o for o in outcomes if o.status not in ("ok", "skipped") or any(abs(d) > 0 for d in o.diffs.values())]
+        for o in changed:
+            print(f"  {o.cell}: {o.status}" + (f" ({', '.join(f'{k} {v:+.2f}' for k, v in o.diffs.items())})"
+                                                 if o.diffs else ""))
+        print(f"wrote {ref_path} ({len(kept) + len(measured)} cells, {len(changed)} changed)")
+        return 0
+    failed = [o for o in outcomes if o.failed]
+    if failed:
+        print(f"\nFAILED: {len(failed)} cell{'s' if len(failed) != 1 else ''} dropped or went missing: "
+              + ", ".join(o.cell for o in failed))
+        return 1
+    print("\nno regression")
+    return 0

@@ -1,0 +1,84 @@
+"""``prbench regress``: cells compared with a reference; a deliberately broken method is caught."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from prbench.cli import main
+from prbench.errors import PrbenchError
+from prbench.regress import Cell, compare, read_reference, write_reference
+
+
+def cell(name, a1p, a1, kind="method", source="built-in", method=None):
+    return Cell(name, kind, method or name.split("/")[0], "synth-oxford", "baseline", "smoke", 0, source, a1p, a1)
+
+
+def test_compare_classifies_every_cell():
+    ref = {c.cell: c for c in [cell("a/x", 50.0, 40.0), cell("b/x", 50.0, 40.0), cell("c/x", 50.0, 40.0),
+                               cell("d/x", 50.0, 40.0), cell("e/x", 50.0, 40.0), cell("g/x", 50.0, 40.0)]}
+    got = {c.cell: c for c in [cell("a/x", 48.0, 35.0),     # both drop by at most the tolerance: ok
+                               cell("b/x", 50.0, 34.99),    # AR@1 drops by 5.01 > 5: regressed
+                               cell("c/x", 56.0, 40.0),     # up by 6: improved, not failed
+                               cell("f/x", 10.0, 10.0)]}    # not in the reference: new
+    out = {o.cell: o for o in compare(ref, got, {"e/x": "plugin method not installed (plugin p)"}, tolerance=5.0)}
+    assert out["a/x"].status == "ok" and out["a/x"].diffs == {"recall_at_1pct": -2.0, "recall_at_1": -5.0}
+    assert out["b/x"].status == "REGRESSED" and "AR@1 -5.01" in out["b/x"].reason and out["b/x"].failed
+    assert out["c/x"].status == "improved" and not out["c/x"].failed
+    assert out["d/x"].status == "MISSING" and out["d/x"].failed
+    assert out["e/x"].status == "skipped" and not out["e/x"].failed
+    assert out["f/x"].status == "new" and not out["f/x"].failed
+    assert out["g/x"].status == "MISSING"
+
+
+def test_reference_round_trip_and_bad_files(tmp_path):
+    path = tmp_path / "ref.csv"
+    cells = [cell("soe/synth-oxford", 12.345, 6.0), Cell("released/pcan/business", "released", "pcan",
+                                                           "business", source="released",
+                                                           recall_at_1pct=66.82, recall_at_1=58.15)]
+    write_reference(path, cells)
+    back = read_reference(path)
+    assert back["soe/synth-oxford"].recall_at_1pct == 12.35 and back["released/pcan/business"].kind == "released"
+    with pytest.raises(PrbenchError, match="prbench regress --update"):
+        read_reference(tmp_path / "none.csv")
+    (tmp_path / "bad.csv").write_text("cell,foo\nx,1\n")
+    with pytest.raises(PrbenchError, match="no column recall_at_1pct"):
+        read_reference(tmp_path / "bad.csv")
+    (tmp_path / "nan.csv").write_text("cell,recall_at_1pct,recall_at_1\nx,high,1\n")
+    with pytest.raises(PrbenchError, match="line 2"):
+        read_reference(tmp_path / "nan.csv")
+
+
+def _regress(capsys, root, results, ref, *extra):
+    rc = main(["-q", "regress", "--methods", "pn_vlad_s", "--reference", str(ref), "--synthetic",
+               "--data-root", str(root), "--results", str(results), *extra])
+    return rc, capsys.readouterr().out
+
+
+def test_regress_records_passes_and_catches_a_broken_method(synthetic_smoke_root, tmp_path, capsys):
+    ref = tmp_path / "reference" / "smoke.csv"
+    rc, out = _regress(capsys, synthetic_smoke_root, tmp_path, ref, "--update")
+    assert rc == 0 and ref.is_file() and "pn_vlad_s/synth-oxford" in out
+    rows = {r["cell"]: r for r in csv.DictReader(ref.open())}
+    recorded = float(rows["pn_vlad_s/synth-oxford"]["recall_at_1"])
+    # a plugin method recorded elsewhere but not installed here is skipped, not failed
+    with ref.open("a") as f:
+        f.write("pn_ghost/synth-oxford,method,pn_ghost,synth-oxford,baseline,smoke,0,plugin prbench-ghost,"
+                "50.00,40.00,,\n")
+
+    rc, out = _regress(capsys, synthetic_smoke_root, tmp_path, ref)
+    assert rc == 0 and "no regression" in out
+    assert f"{recorded:.2f}" in out and "plugin method not installed" in out
+
+    # the loss with its sign swapped (tests/broken_methods.py): the check fails with its table
+    rc, out = _regress(capsys, synthetic_smoke_root, tmp_path, ref, "--plugin", "broken_methods",
+                       "--set", "loss.name=sign_swapped_lazy_quadruplet")
+    assert rc == 1
+    line = next(line for line in out.splitlines() if line.startswith("| pn_vlad_s/synth-oxford"))
+    assert "REGRESSED" in line and f"{recorded:.2f}" in line
+    assert "FAILED: 1 cell" in out
+    # --update refuses to record a modified method
+    rc = main(["regress", "--methods", "pn_vlad_s", "--reference", str(ref), "--synthetic", "--data-root",
+               str(synthetic_smoke_root), "--results", str(tmp_path), "--update", "--set", "loss.margin=0.3"])
+    assert rc == 2 and "--update with --set" in capsys.readouterr().err
