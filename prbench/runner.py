@@ -176,33 +176,38 @@ class Runner:
 
     def ensure_trained(self, exp: Experiment, *, max_steps: int | None = None, resume: bool = True) -> Run:
         """The finished run of ``exp``: stored, or trained now (resuming an interrupted one)."""
+        card = exp.card()
+        run = self.open(exp, card, self.identity(exp, card))
+        with self.store.lock(run):
+            return self._ensure_trained(exp, card, run, max_steps=max_steps, resume=resume)
+
+    def _ensure_trained(self, exp: Experiment, card: Card, run: Run, *, max_steps: int | None = None,
+                        resume: bool = True) -> Run:
         from .train import train
 
-        card = exp.card()
-        ident = self.identity(exp, card)
-        run = self.open(exp, card, ident)
-        with self.store.lock(run):
-            run = self.store.load(run.path)  # another process may have finished it meanwhile
-            if run.trained and max_steps is None:
-                log.info("reusing %s (%s)", exp.describe(), run.path)
-                return run
-            log.info("training %s -> %s", exp.describe(), run.path)
-            t0 = time.perf_counter()
-            result = train(card, self.training_set(exp.protocol), self.source.root, run.path,
-                           validation_set=self.validation_set(exp.protocol), device=self.device,
-                           seed=exp.seed, resume=resume, progress=self.progress,
-                           checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
-            wall = time.perf_counter() - t0
-            if result.complete:
-                clouds = sum(h.get("clouds", 0) for h in result.history)
-                run.write_manifest(status=STATUS_TRAINED, checkpoint=str(result.checkpoint),
-                                   steps=result.steps, history=result.history,
-                                   train_seconds=round(wall, 2) if not run.manifest.get("train_seconds")
-                                   else run.manifest["train_seconds"] + round(wall, 2),
-                                   clouds_per_second=round(clouds / wall, 2) if wall > 0 and clouds else None)
-            else:
-                run.write_manifest(checkpoint=str(result.checkpoint), steps=result.steps)
-            self._model_cache = (run.path, result.model)
+        run = self.store.load(run.path)  # another process may have finished it meanwhile
+        run.sweep_temporaries()
+        if run.trained and max_steps is None:
+            log.info("reusing %s (%s)", exp.describe(), run.path)
+            return run
+        log.info("training %s -> %s", exp.describe(), run.path)
+        t0 = time.perf_counter()
+        result = train(card, self.training_set(exp.protocol), self.source.root, run.path,
+                       validation_set=self.validation_set(exp.protocol), device=self.device,
+                       seed=exp.seed, resume=resume, progress=self.progress,
+                       checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
+        wall = time.perf_counter() - t0
+        if result.complete:
+            clouds = sum(h.get("clouds", 0) for h in result.history)
+            run.write_manifest(status=STATUS_TRAINED, checkpoint=str(result.checkpoint),
+                               steps=result.steps, history=result.history,
+                               train_seconds=round(wall, 2) if not run.manifest.get("train_seconds")
+                               else run.manifest["train_seconds"] + round(wall, 2),
+                               clouds_per_second=round(clouds / wall, 2) if wall > 0 and clouds else None)
+        else:
+            run.write_manifest(checkpoint=str(result.checkpoint), steps=result.steps,
+                               train_seconds=round(wall + float(run.manifest.get("train_seconds") or 0), 2))
+        self._model_cache = (run.path, result.model)
         return run
 
     # -- evaluation ---------------------------------------------------------------------------
@@ -218,6 +223,10 @@ class Runner:
 
     def evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
         """Metrics of a trained run on one evaluation set (stored, or computed now)."""
+        with self.store.lock(run):
+            return self._evaluate(self.store.load(run.path), exp, dataset)
+
+    def _evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
         from .embed import embed
         from .evaluate import average_recall
 
@@ -263,8 +272,13 @@ class Runner:
         return metrics
 
     def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[Run, dict[str, dict]]:
-        run = self.ensure_trained(exp)
-        return run, {d: self.evaluate(run, exp, d) for d in datasets}
+        """Train (or reuse) and evaluate ``exp`` under one hold of the run's lock: a second process
+        on the same results folder waits, then finds everything stored."""
+        card = exp.card()
+        run = self.open(exp, card, self.identity(exp, card))
+        with self.store.lock(run):
+            run = self._ensure_trained(exp, card, run)
+            return run, {d: self._evaluate(run, exp, d) for d in datasets}
 
 
 @dataclass

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import hashlib
 import json
 import logging
@@ -48,8 +49,10 @@ STATUS_TRAINING = "training"
 STATUS_TRAINED = "trained"
 
 
+@functools.lru_cache(maxsize=1)
 def code_version() -> str:
-    """``<version>+<hash of the result-determining source files>``."""
+    """``<version>+<hash of the result-determining source files>``, computed once per process: the
+    code a process runs is what it imported, even if the files change under it meanwhile."""
     pkg = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for part in RESULT_CODE:
@@ -161,6 +164,24 @@ class Run:
 
     def write_metrics(self, dataset: str, metrics: dict) -> None:
         atomic_write_json(self.metrics_path(dataset), metrics)
+
+    def sweep_temporaries(self) -> list[Path]:
+        """Remove what a killed writer left (``.<name>.*.tmp`` files, ``.<name>.partial-*`` folders).
+        Only call it holding the run's lock: then no live writer owns them."""
+        gone = []
+        for p in sorted(self.path.rglob(".*")):
+            if p.name == ".lock" or not p.exists():
+                continue
+            if p.is_file() and p.name.endswith(".tmp"):
+                p.unlink(missing_ok=True)
+                gone.append(p)
+            elif p.is_dir() and ".partial-" in p.name:
+                shutil.rmtree(p, ignore_errors=True)
+                gone.append(p)
+        if gone:
+            log.info("removed %d temporary file%s left by an interrupted process in %s", len(gone),
+                     "s" if len(gone) != 1 else "", self.path)
+        return gone
 
 
 class RunStore:
