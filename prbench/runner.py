@@ -94,6 +94,7 @@ class Runner:
         self.device = device
         self.progress = progress
         self.checkpoint_minutes = checkpoint_minutes
+        self.last_result = None       # the TrainResult of the last training ensure_trained did
         self._training: dict[str, Any] = {}
         self._validation: dict[str, Any] = {}
         self._evaluation: dict[str, Any] = {}
@@ -187,6 +188,7 @@ class Runner:
 
         run = self.store.load(run.path)  # another process may have finished it meanwhile
         run.sweep_temporaries()
+        self.last_result = None
         if run.trained and max_steps is None:
             log.info("reusing %s (%s)", exp.describe(), run.path)
             return run
@@ -208,6 +210,7 @@ class Runner:
             run.write_manifest(checkpoint=str(result.checkpoint), steps=result.steps,
                                train_seconds=round(wall + float(run.manifest.get("train_seconds") or 0), 2))
         self._model_cache = (run.path, result.model)
+        self.last_result = result
         return run
 
     # -- evaluation ---------------------------------------------------------------------------

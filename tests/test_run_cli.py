@@ -130,3 +130,17 @@ def test_tables_stored_only_shows_no_number_that_no_run_produced(synthetic_smoke
     assert "not trained yet" in md
     assert "96.40" in (tmp_path / "loss.md").read_text() or "96.4" in (tmp_path / "loss.md").read_text()
     assert not _runs(tmp_path)
+
+
+def test_train_writes_the_run_that_run_then_reuses(synthetic_smoke_root, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PRBENCH_RESULTS", str(tmp_path))
+    train = ["train", "--method", "pn_vlad_s", "--profile", "smoke", "--synthetic", "--data-root",
+             str(synthetic_smoke_root), "--threads", "1"]
+    rc, out, _ = _run(train, capsys)
+    assert rc == 0 and "trained; 72 steps" in out
+    (run,) = _runs(tmp_path)
+    rc, out, _ = _run(["run", "--methods", "pn_vlad_s", "--datasets", "oxford", "--synthetic", "--data-root",
+                       str(synthetic_smoke_root), "--profile", "smoke", "--results", str(tmp_path)], capsys)
+    assert rc == 0 and "reuse" in out and run.name in out
+    rc, out, _ = _run(train, capsys)
+    assert rc == 0 and "already trained" in out and str(run) in out

@@ -89,46 +89,35 @@ def run(args: argparse.Namespace) -> int:
     if vs is not None and len(vs) == 0:
         vs = None
 
-    run_record = None
-    if args.out is not None:
-        out = args.out
-        lock = None
-    else:
-        from ..paths import default_results_dir
-        from ..store import RunStore, environment, run_identity
-
-        store = RunStore(default_results_dir())
-        store.check_writable()
-        identity = run_identity(card.data, protocol=proto, profile=card.profile, data_hash=ts.data_hash,
-                                seed=args.seed)
-        run_record = store.open(method, proto, identity, profile=card.profile, seed=args.seed,
-                                card=card.data, data_hash=ts.data_hash, data_root=str(source.root),
-                                synthetic=source.synthetic, environment=environment(str(device)))
-        out = run_record.path
-        lock = store.lock(run_record)
-
     from ..train import TrainingInterrupted, train
 
     t0 = time.perf_counter()
     try:
-        if lock is not None:
-            with lock:
-                result = train(card, ts, source.root, out, validation_set=vs, device=device, seed=args.seed,
-                               resume=args.resume, progress=progress, checkpoint_minutes=args.checkpoint_minutes,
-                               max_steps=args.max_steps)
-        else:
-            result = train(card, ts, source.root, out, validation_set=vs, device=device, seed=args.seed,
+        if args.out is not None:          # a plain folder: checkpoints and the log, no run store
+            result = train(card, ts, source.root, args.out, validation_set=vs, device=device, seed=args.seed,
                            resume=args.resume, progress=progress, checkpoint_minutes=args.checkpoint_minutes,
                            max_steps=args.max_steps)
+        else:                             # the run store, exactly as prbench run trains (and reuses) it
+            from ..paths import default_results_dir
+            from ..runner import Runner, experiment
+            from ..store import RunStore
+
+            store = RunStore(default_results_dir())
+            store.check_writable()
+            exp = experiment(method, proto, args.profile, args.overrides, loss=args.loss, seed=args.seed)
+            runner = Runner(source, store, device=str(device), progress=progress,
+                            checkpoint_minutes=args.checkpoint_minutes)
+            runner._training[proto], runner._validation[proto] = ts, vs
+            run_ = runner.ensure_trained(exp, max_steps=args.max_steps, resume=args.resume)
+            result = runner.last_result
+            if result is None:            # stored and finished: nothing to do
+                print(f"{method} ({card.profile}) on {proto}: already trained in {run_.path} "
+                      f"(prbench runs lists it; --out DIR trains a fresh copy elsewhere)")
+                return 0
     except TrainingInterrupted as e:
         print(f"prbench: interrupted; checkpoint {e.checkpoint} saved. Run the same command again to continue.")
         return 128 + int(e.signum)
     wall = time.perf_counter() - t0
-    if run_record is not None and result.complete:
-        from ..store import STATUS_TRAINED
-
-        run_record.write_manifest(status=STATUS_TRAINED, checkpoint=str(result.checkpoint), steps=result.steps,
-                                  history=result.history, train_seconds=round(wall, 1))
     last = result.history[-1] if result.history else {}
     loss = last.get("train_loss")
     state = "trained" if result.complete else f"stopped after {result.steps} steps (--max-steps)"
