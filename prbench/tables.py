@@ -250,13 +250,15 @@ def caption_for(spec: TableSpec, *, profile: str, data: str, seeds: Iterable[int
 
 # -- from specs to runs ---------------------------------------------------------------------------
 
-def experiments(spec: TableSpec, profile: str, seeds: Sequence[int]) -> dict[Variant, list]:
-    """The experiments (one per seed) behind each measured variant of a table."""
+def experiments(spec: TableSpec, profile: str, seeds: Sequence[int],
+                overrides: Sequence[str] = ()) -> dict[Variant, list]:
+    """The experiments (one per seed) behind each measured variant of a table; ``overrides``
+    (``--set``) apply to every cell after the variant's own."""
     from .runner import experiment
 
     out: dict[Variant, list] = {}
     for v in spec.measured_variants():
-        out[v] = [experiment(v.method, spec.protocol, profile, v.overrides, seed=s) for s in seeds]
+        out[v] = [experiment(v.method, spec.protocol, profile, [*v.overrides, *overrides], seed=s) for s in seeds]
     return out
 
 

@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tables", default=None, help="comma-separated tables (default: all; prbench list tables)")
     p.add_argument("--profile", default=None, help="paper, cpu or smoke (default: paper with CUDA, else cpu)")
     p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds per cell (0..N-1)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a card key in every cell, after the table's own settings "
+                        "(e.g. --set train.epochs=1); the captions say so")
     p.add_argument("--dry-run", action="store_true", help="print the runs to train, resume or reuse, then stop")
     p.add_argument("--stored-only", action="store_true",
                    help="train nothing: render what the store has, missing cells as '–'")
@@ -52,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     profile = resolve_profile(args.profile, args.device)
     seeds = list(range(args.seeds))
     specs = [load_spec(n) for n in names]
-    per_table = {s.name: experiments(s, profile, seeds) for s in specs}   # every card checked here
+    per_table = {s.name: experiments(s, profile, seeds, args.overrides) for s in specs}   # every card checked here
     store = open_store(args)
     apply_threads(args.threads)
     source = resolve_data(args, profile)
@@ -99,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     out = store.results_dir
     data_desc = (f"synthetic stand-in ({source.size or 'custom'} size), not the real benchmark"
                  if source.synthetic else f"real benchmark at {source.root}")
+    if args.overrides:
+        data_desc += f", every cell with --set {' '.join(args.overrides)}"
     code = code_version()
     curves: dict[str, list] = {}
     for spec in specs:

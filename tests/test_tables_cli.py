@@ -1,0 +1,61 @@
+"""``prbench tables --profile smoke --synthetic``: all six tables and the recall@N figures, every
+measured number from a stored run, shared cells trained once, a second call trains nothing."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from prbench.cli import main
+
+TABLES = ["ablation", "baseline", "dimension", "loss", "margin", "refinement"]
+# a shorter training than the smoke profile's, so that the 15 runs of the six tables take CI seconds
+SHORT = ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
+
+
+def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_path, capsys):
+    args = ["-q", "tables", "--profile", "smoke", "--synthetic", "--data-root", str(synthetic_smoke_root),
+            "--results", str(tmp_path), "--threads", "1", *SHORT]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "15 distinct runs for 6 tables" in out        # shared cells (e.g. SOE-Net D = 256) once
+    runs = sorted(p for p in (tmp_path / "runs").glob("*/*/*") if p.is_dir())
+    assert len(runs) == 15
+    by_id = {p.name: p for p in runs}
+
+    for name in TABLES:
+        md = (tmp_path / f"{name}.md").read_text()
+        assert "profile `smoke`" in md and "synthetic" in md and "--set train.epochs=1" in md
+        rows = list(csv.DictReader((tmp_path / f"{name}.csv").open()))
+        assert rows and {r["table"] for r in rows} == {name}
+        for r in rows:
+            if r["measured"] == "":
+                # a cell without a run is reported-only (DAGC, DH3D, LPD) and says so
+                assert r["missing"].startswith("reported only")
+                continue
+            # the number is the stored metric of the run it names
+            (rid,) = r["run_ids"].split(";")
+            stored = json.loads((by_id[rid] / "metrics" / f"{r['dataset']}.json").read_text()) \
+                if (by_id[rid] / "metrics" / f"{r['dataset']}.json").is_file() else None
+            if stored is None:        # stored under the synthetic twin's name
+                twin = {"oxford": "synth-oxford", "university": "synth-us", "residential": "synth-ra",
+                        "business": "synth-bd"}[r["dataset"]]
+                stored = json.loads((by_id[rid] / "metrics" / f"{twin}.json").read_text())
+            assert abs(float(r["measured"]) - stored[r["metric"]]) < 1e-3
+            assert f"{stored[r['metric']]:.2f}" in md
+    baseline = (tmp_path / "baseline.md").read_text()
+    assert "96.40" in baseline and "DH3D" in baseline                 # the paper's numbers beside
+    for protocol in ("baseline", "refine"):
+        png = tmp_path / "figures" / f"recall_at_n_{protocol}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # a second call reuses every run and writes the same tables
+    before = {n: (tmp_path / f"{n}.md").read_text() for n in TABLES}
+    mtimes = {p: p.stat().st_mtime_ns for r in runs for p in (r / "checkpoints").glob("*.ckpt")}
+    assert main([*args, "--stored-only"]) == 0
+    plan = capsys.readouterr().out.split("distinct runs")[0]
+    assert plan.count("  reuse  ") == 15 and "(new)" not in plan
+    assert {n: (tmp_path / f"{n}.md").read_text() for n in TABLES} == before
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    assert not [p for p in Path(tmp_path).rglob("*.tmp")]
