@@ -171,13 +171,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return 0
+    if args.quiet and args.verbose:
+        print("prbench: error: -q/--quiet and -v/--verbose contradict each other; pass one of them",
+              file=sys.stderr)
+        return 2
     saved_logging = setup_logging(args.verbose, args.quiet)
     try:
         from .paths import add_card_root
         from .plugins import import_plugin_modules
+        from .registry import rescan_cards
 
         for d in args.cards:
             add_card_root(d)
+        if args.cards:
+            rescan_cards()
         import_plugin_modules(args.plugin)
         return int(args._run(args) or 0)
     except PrbenchError as e:
@@ -194,6 +201,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     finally:
         restore_logging(saved_logging)
+        if args.cards:
+            from .paths import remove_card_root
+            from .registry import rescan_cards
+
+            for d in args.cards:
+                remove_card_root(d)
+            rescan_cards()
 
 
 if __name__ == "__main__":  # pragma: no cover

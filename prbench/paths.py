@@ -38,6 +38,13 @@ def add_card_root(path: str | os.PathLike) -> None:
         _extra_card_roots.insert(0, p)
 
 
+def remove_card_root(path: str | os.PathLike) -> None:
+    """Undo :func:`add_card_root` (a command's ``--cards`` ends with the command)."""
+    p = Path(path).expanduser().resolve()
+    if p in _extra_card_roots:
+        _extra_card_roots.remove(p)
+
+
 def card_roots() -> list[Path]:
     """Card roots, first match wins: ``--cards``, ``PRBENCH_CARDS``, the checkout, the wheel."""
     roots = list(_extra_card_roots)

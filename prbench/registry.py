@@ -293,6 +293,16 @@ REGISTRIES: dict[str, Registry] = {
 }
 
 
+def rescan_cards() -> None:
+    """Forget the registered cards (methods, datasets, tables) so that the next lookup scans the
+    card folders again: after ``--cards`` adds or removes a folder within one process."""
+    for reg in (METHODS, DATASETS, TABLES):
+        if reg._loaded:
+            reg._entries.clear()
+            reg._keys.clear()
+            reg._loaded = False
+
+
 def get_registry(kind: str) -> Registry:
     key = kind if kind in REGISTRIES else kind + "s"
     if key not in REGISTRIES:

@@ -71,7 +71,17 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     exp = Experiment(method, proto, profile, tuple(ovs), int(seed))
     card = exp.card()  # unknown keys, wrong types, unknown profile: fail now
     LOSSES.canonical(card.get("loss.name"))
+    _check_model(card)
     return exp
+
+
+def _check_model(card: Card) -> None:
+    """Build the card's model on the meta device (no memory, no initialisation): an unknown block,
+    a block parameter it does not take or a model class that cannot be imported fails before any
+    data is read."""
+    from .models import count_parameters
+
+    count_parameters(card)
 
 
 @dataclass

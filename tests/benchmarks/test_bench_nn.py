@@ -213,3 +213,30 @@ def test_bench_train_step_pointnetvlad_44_plain_layers(benchmark, monkeypatch):
         monkeypatch.setattr(mod, "relu_l2_normalize", relu_l2)
     _run_step(benchmark, "pn_vlad", 44, rounds=2)
 
+
+
+# -- descriptor extraction -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("profile", ["paper", "cpu"])
+@pytest.mark.parametrize("method", _methods())
+def test_bench_extract_descriptors(benchmark, method, profile):
+    """Descriptor extraction as ``prbench run`` embeds an evaluation set: eval mode, no gradients,
+    the card's ``eval.batch_size`` clouds per forward pass; ``extra_info["clouds_per_second"]``."""
+    from prbench.cards import load_card
+    from prbench.embed import embed_clouds
+    from prbench.models import build_model
+
+    card = load_card("methods", method, profile=profile)
+    batch = int(card.get("eval.batch_size"))
+    n, total = int(card.get("model.num_points")), (2 * batch if profile == "paper" else 8 * batch)
+    torch.manual_seed(0)
+    model = build_model(card)
+    clouds = _cloud(total, n).numpy()
+
+    def run():
+        embed_clouds(model, clouds, batch_size=batch, progress=False)
+
+    benchmark.extra_info.update(method=method, profile=profile, clouds=total, points=n, batch=batch,
+                                threads=torch.get_num_threads())
+    benchmark.pedantic(run, rounds=2, warmup_rounds=1)
+    benchmark.extra_info["clouds_per_second"] = round(total / benchmark.stats.stats.min, 1)

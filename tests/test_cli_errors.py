@@ -1,0 +1,46 @@
+"""Bad cards and flags through the CLI: one clear message, exit 2, before any data is read."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from prbench.cli import main
+
+
+def card(folder: Path, name: str, data: dict) -> None:
+    (folder / "methods").mkdir(parents=True, exist_ok=True)
+    (folder / "methods" / f"{name}.yaml").write_text(yaml.safe_dump({"name": name, **data}))
+
+
+@pytest.mark.parametrize("cards, method, expected", [
+    ({"typo_block": {"base": "prbench:methods/_base.yaml", "model": {"backbone": {"name": "pointnett"}}}},
+     "typo_block", "did you mean 'pointnet'"),
+    ({"bad_param": {"base": "prbench:methods/_base.yaml",
+                    "model": {"backbone": {"name": "pointnet", "width": [64]}}}},
+     "bad_param", "model.backbone.widths"),
+    ({"loop_a": {"base": "loop_b.yaml"}, "loop_b": {"base": "loop_a.yaml"}}, "loop_a", "cycle"),
+    ({"bad_loss": {"base": "prbench:methods/_base.yaml", "model": {"backbone": {"name": "pointnet"}},
+                   "loss": {"name": "quadruplett"}}}, "bad_loss", "did you mean 'quadruplet'"),
+])
+def test_a_bad_card_fails_before_any_data_is_read(cards, method, expected, tmp_path, capsys):
+    for name, data in cards.items():
+        card(tmp_path / "cards", name, data)
+    rc = main(["--cards", str(tmp_path / "cards"), "run", "--methods", method, "--profile", "smoke",
+               "--data-root", str(tmp_path / "nowhere"), "--results", str(tmp_path / "results")])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert expected in err and "Traceback" not in err and "nowhere" not in err
+    assert not (tmp_path / "results").exists()
+
+
+def test_contradicting_flags_and_an_unusable_results_folder(tmp_path, capsys):
+    assert main(["run", "--methods", "soe", "-q", "-v"]) == 2
+    assert "contradict" in capsys.readouterr().err
+    blocker = tmp_path / "results"
+    blocker.write_text("a file, not a folder")
+    rc = main(["run", "--methods", "soe", "--profile", "smoke", "--synthetic", "--results", str(blocker / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(blocker) in err and "--results" in err and "Traceback" not in err
