@@ -84,3 +84,20 @@ def test_the_test_boxes_hold_a_share_of_each_sizes_route(name, shares):
     d = np.abs(centres[:, None] - centres[None])
     off = ~np.eye(len(centres), dtype=bool)
     assert ((d[..., 0] >= 2 * h) | (d[..., 1] >= 2 * h))[off].all()
+
+
+def test_synth_without_out_writes_where_synthetic_reads(synthetic_smoke_root, prbench_home, capsys):
+    import shutil
+
+    from prbench.cli import main
+    from prbench.data.sources import resolve_source
+    from prbench.data.synthetic import default_tree
+
+    target = default_tree("smoke", 0)
+    assert target.is_relative_to(prbench_home)
+    shutil.copytree(synthetic_smoke_root, target)       # as `prbench synth --size smoke` writes it
+    assert main(["synth", "--size", "smoke"]) == 0
+    out = capsys.readouterr().out
+    assert "already holds this synthetic benchmark" in out and str(target) in out
+    assert "prbench prepare --synthetic --size smoke" in out
+    assert resolve_source(None, synthetic=True, size="smoke").root == target

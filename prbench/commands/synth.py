@@ -18,6 +18,7 @@ sizes:
   full   45 Oxford-style runs of several hundred submaps, 5 runs per in-house set (GPU users)
 
 examples:
+  prbench synth --size smoke                   # into the data home, where --synthetic looks
   prbench synth --out data/ --size smoke
   prbench synth --out data/ --preview          # cpu size, and data/synth-preview.png
   prbench synth --out data/ --pose-error 1.5 --dynamic 2 --force
@@ -27,7 +28,9 @@ examples:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..data.synthetic.knobs import KNOBS
 
-    p.add_argument("--out", required=True, metavar="DIR", help="folder to write benchmark_datasets/ into")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="folder to write benchmark_datasets/ into (default: the data home's tree for this "
+                        "size and seed, the one --synthetic reads)")
     p.add_argument("--size", default="cpu", help="smoke, cpu (default) or full")
     p.add_argument("--seed", type=int, default=0, help="seed of everything along the streets and of the runs (default 0)")
     p.add_argument("--preview", action="store_true",
@@ -105,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         raise PrbenchError(f"--workers must be >= 1, got {args.workers}")
     given = {k[5:]: v for k, v in vars(args).items() if k.startswith("knob_") and v is not None}
     knobs = synthetic._check_knobs(given)
-    out = Path(args.out)
+    default = args.out is None
+    out = synthetic.default_tree(args.size, args.seed, **given).parent if default else Path(args.out)
     target = out / "benchmark_datasets"
     t0 = time.perf_counter()
     generated = True
@@ -136,5 +140,8 @@ def run(args: argparse.Namespace) -> int:
 
         png = render_preview(target, out / "synth-preview.png")
         print(f"preview: {png}")
-    print(f"next: prbench prepare --synthetic --data-root {out} --out <DIR>")
+    if default:
+        print(f"next: prbench prepare --synthetic --size {args.size} --out <DIR>, or prbench run ... --synthetic")
+    else:
+        print(f"next: prbench prepare --synthetic --data-root {out} --out <DIR>")
     return 0

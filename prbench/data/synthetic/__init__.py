@@ -265,10 +265,9 @@ def tree_size(root: str | os.PathLike) -> str | None:
     return None if info is None else info.get("size")
 
 
-def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **knobs: float) -> Path:
-    """The synthetic tree under ``prbench.paths.data_home()/synthetic/<size>-seed<seed>/``,
-    generated on first use (and again when it was made by an older generator); returns its
-    ``benchmark_datasets`` folder."""
+def default_tree(size: str = "cpu", seed: int = 0, **knobs: float) -> Path:
+    """Where ``--synthetic`` keeps the tree of ``size``/``seed``/``knobs``: its ``benchmark_datasets``
+    folder under ``prbench.paths.data_home()/synthetic/<size>-seed<seed>[-<knob hash>]/``."""
     from ...io import stable_hash
     from ...paths import data_home
 
@@ -277,7 +276,16 @@ def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **kn
     tag = f"{size}-seed{seed}"
     if full != knob_defaults():
         tag += "-" + stable_hash(full, 8)
-    root = data_home() / "synthetic" / tag / "benchmark_datasets"
+    return data_home() / "synthetic" / tag / "benchmark_datasets"
+
+
+def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **knobs: float) -> Path:
+    """The synthetic tree under ``prbench.paths.data_home()/synthetic/<size>-seed<seed>/``,
+    generated on first use (and again when it was made by an older generator); returns its
+    ``benchmark_datasets`` folder."""
+    seed = _check_size_seed(size, seed)
+    full = _check_knobs(knobs)
+    root = default_tree(size, seed, **knobs)
     info = tree_info(root) if root.is_dir() else None
     if info and info.get("generator_version") == GENERATOR_VERSION and info.get("size") == size \
             and info.get("seed") == seed and info.get("knobs") == full:
