@@ -186,6 +186,8 @@ def build_model(method: Any, profile: str | None = "paper", **overrides: Any) ->
     card = resolve_card(method, profile, **overrides)
     where = f"method card {card.get('name', '(a dict)')!r}"
     model_cfg = card["model"]
+    if model_cfg.get("class"):
+        return _model_class(card, where)
     missing = [k for k in ("local_dim", "clusters", "output_dim", "backbone", "aggregator")
                if model_cfg.get(k) is None]
     if missing:
@@ -204,6 +206,72 @@ def build_model(method: Any, profile: str | None = "paper", **overrides: Any) ->
                                       "out_dim": output_dim, "clusters": clusters,
                                       "gating": gating}, where)
     return PlaceRecognitionNet(backbone, aggregator, head, attention, card=card)
+
+
+#: the block keys of the common model, which a card with its own ``model.class`` leaves unset
+_BLOCK_KEYS = ("backbone", "attention", "aggregator", "head")
+
+
+def import_object(path: str, what: str):
+    """``package.module:Name`` (or ``package.module.Name``) -> the object, with a clear error."""
+    import importlib
+
+    mod_name, sep, attr = str(path).partition(":")
+    if not sep:
+        mod_name, _, attr = str(path).rpartition(".")
+    if not mod_name or not attr:
+        raise CardError(f"{what}: {path!r} is not an import path", hint="write it as package.module:ClassName")
+    try:
+        module = importlib.import_module(mod_name)
+    except ImportError as e:
+        raise CardError(f"{what}: cannot import {mod_name!r} ({e})",
+                        hint="install the plugin that provides it, or fix the module path") from None
+    try:
+        obj = module
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except AttributeError:
+        raise CardError(f"{what}: module {mod_name!r} has no {attr!r}") from None
+    return obj
+
+
+def _model_class(card: dict, where: str) -> nn.Module:
+    """A method card whose ``model.class`` names its own model class (a plugin's).
+
+    The class is called with the card's ``model:`` keys as keyword arguments (the common keys
+    ``num_points``, ``local_dim``, ``clusters``, ``output_dim``, ``gating`` and its own ones; the
+    common model's block keys are dropped when unset) and must return an ``nn.Module`` mapping
+    ``(B, N, 3)`` points to ``(B, output_dim)`` L2-normalised descriptors. ``batch_norms()`` and
+    ``set_bn_decay()`` are optional (the engine uses them when present)."""
+    model_cfg = dict(card["model"])
+    cls = import_object(model_cfg.pop("class"), f"{where}: model.class")
+    if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
+        raise CardError(f"{where}: model.class {card['model']['class']!r} is not a torch.nn.Module subclass")
+    try:
+        sig = inspect.signature(cls)
+    except (TypeError, ValueError):
+        sig = None
+    takes_any = sig is None or any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())
+    valid = [] if sig is None else [n for n, p in sig.parameters.items()
+                                    if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    # the common keys and the block keys (from the base card) that the class does not take are the
+    # common model's business, not an error
+    kwargs = {k: v for k, v in model_cfg.items()
+              if k in valid or (k not in COMMON_KEYS and k not in _BLOCK_KEYS)
+              or (takes_any and k in COMMON_KEYS)}
+    if not takes_any:
+        for k in kwargs:
+            if k not in valid:
+                raise UnknownNameError("key", f"model.{k}", [f"model.{v}" for v in valid],
+                                       where=f"in {where} (model.class {cls.__name__})")
+    try:
+        model = cls(**kwargs)
+    except (TypeError, ValueError) as e:
+        raise CardError(f"{where}: cannot build model.class {cls.__name__}: {e}") from None
+    model.card = copy.deepcopy(card)
+    if not hasattr(model, "embed_dim"):
+        model.embed_dim = int(model_cfg.get("output_dim") or 0)
+    return model
 
 
 def count_parameters(method: Any, profile: str | None = "paper", **overrides: Any) -> int:

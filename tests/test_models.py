@@ -41,7 +41,7 @@ def test_output_is_b_by_d_unit_norm_finite_for_any_n(method, n):
     torch.manual_seed(0)
     model = small(method)
     out = model(clouds(3, n))
-    assert isinstance(model, PlaceRecognitionNet)
+    assert isinstance(model, torch.nn.Module) and hasattr(model, "card")
     assert out.shape == (3, model.embed_dim) == (3, 16)
     assert torch.isfinite(out).all()
     torch.testing.assert_close(out.norm(dim=1), torch.ones(3), rtol=0, atol=1e-5)
@@ -81,14 +81,15 @@ def test_eval_mode_is_deterministic_and_each_cloud_independent(method):
     model = small(method)
     x = clouds(3, 128, seed=2)
     model(x)                                             # one training pass moves the BN statistics
-    stats = [b.running_mean.clone() for b in model.batch_norms()]
+    bns = [m for m in model.modules() if isinstance(getattr(m, "running_mean", None), torch.Tensor)]
+    stats = [b.running_mean.clone() for b in bns]
     model.eval()
     with torch.no_grad():
         a, b = model(x), model(x)
         one = model(x[1:2])
     assert torch.equal(a, b)
     torch.testing.assert_close(one, a[1:2], rtol=1e-5, atol=1e-6)   # padding clouds change nothing
-    assert all(torch.equal(s, m.running_mean) for s, m in zip(stats, model.batch_norms()))
+    assert all(torch.equal(s, m.running_mean) for s, m in zip(stats, bns))
 
 
 # -- parameter counts (paper profile) --------------------------------------------------------------
