@@ -30,11 +30,14 @@ from .errors import PrbenchError
 
 log = logging.getLogger("prbench.regress")
 
-#: AR points a cell may drop before the check fails. Measured (results/performance.md, issue 7):
-#: repeated smoke runs on one machine give identical numbers (training is deterministic on CPU);
-#: over seeds 0-2 the per-cell spread reached several points on the small smoke evaluation set,
-#: so a drop has to exceed that to be a regression rather than another trajectory.
-DEFAULT_TOLERANCE = 5.0
+#: AR points a cell may drop before the check fails, measured on the 2-core CI-like machine (issue 7):
+#: repeated runs with one thread are bit-identical (spread 0.00 on all 13 cells); over seeds 0-2 a
+#: smoke cell's standard deviation is 3.3-12.3 points (the smoke evaluation set is small); the same
+#: seed with two intra-op threads instead of one (the same maths, another float summation order)
+#: moved the cells by -9.4 to +22.6 points. The default sits just above the largest drop such an
+#: innocent change of float order caused (9.4), and below what a broken method costs (a
+#: sign-swapped loss: pn_vlad_s -17.0, tests/test_regress.py).
+DEFAULT_TOLERANCE = 10.0
 METRICS = ("recall_at_1pct", "recall_at_1")
 COLUMNS = ["cell", "kind", "method", "dataset", "protocol", "profile", "seed", "source",
            "recall_at_1pct", "recall_at_1", "run_id", "code_version"]
