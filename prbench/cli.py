@@ -90,9 +90,6 @@ def _subparser(parser: argparse.ArgumentParser, command: str | None):
 class _StderrHandler(logging.StreamHandler):
     """Writes to whatever ``sys.stderr`` is at the time of the record (it may be swapped by a caller)."""
 
-    def __init__(self):
-        super().__init__()
-
     @property
     def stream(self):
         return sys.stderr

@@ -97,8 +97,9 @@ class Planned:
 class Runner:
     """Trains and evaluates experiments on one benchmark tree, into one run store."""
 
-    def __init__(self, source, store: RunStore, *, device: str | None = "auto", progress: bool = True,
+    def __init__(self, source, store: RunStore | None, *, device: str | None = "auto", progress: bool = True,
                  checkpoint_minutes: float = 10.0):
+        """``store`` may be None for a runner that only serves the data sets (``prbench train --out``)."""
         self.source = source
         self.store = store
         self.device = device
@@ -108,6 +109,7 @@ class Runner:
         self._training: dict[str, Any] = {}
         self._validation: dict[str, Any] = {}
         self._evaluation: dict[str, Any] = {}
+        self._rates: dict | None = None
 
     # -- data ---------------------------------------------------------------------------------
     def training_set(self, protocol: str):
@@ -159,12 +161,14 @@ class Runner:
 
     def estimate(self, exp: Experiment, card: Card) -> float | None:
         """Seconds to train, from finished runs of the same method and profile in the store."""
-        rates = []
-        for r in self.store.runs():
-            m = r.manifest
-            if r.trained and m.get("method") == exp.method and m.get("profile") == exp.profile \
-                    and m.get("train_seconds") and m.get("steps"):
-                rates.append(float(m["train_seconds"]) / float(m["steps"]))
+        if self._rates is None:          # seconds per step of the stored runs, read once per runner
+            self._rates = {}
+            for r in self.store.runs():
+                m = r.manifest
+                if r.trained and m.get("train_seconds") and m.get("steps"):
+                    self._rates.setdefault((m.get("method"), m.get("profile")), []).append(
+                        float(m["train_seconds"]) / float(m["steps"]))
+        rates = self._rates.get((exp.method, exp.profile))
         if not rates:
             return None
         steps = self.steps_of(exp, card)
@@ -287,6 +291,8 @@ class Runner:
     def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[Run, dict[str, dict]]:
         """Train (or reuse) and evaluate ``exp`` under one hold of the run's lock: a second process
         on the same results folder waits, then finds everything stored."""
+        for d in datasets:       # a bad evaluation tree fails now, not after the training
+            self.evaluation_set(d)
         card = exp.card()
         run = self.open(exp, card, self.identity(exp, card))
         with self.store.lock(run):

@@ -44,3 +44,10 @@ def test_contradicting_flags_and_an_unusable_results_folder(tmp_path, capsys):
     rc = main(["run", "--methods", "soe", "--profile", "smoke", "--synthetic", "--results", str(blocker / "x")])
     err = capsys.readouterr().err
     assert rc == 2 and str(blocker) in err and "--results" in err and "Traceback" not in err
+
+
+def test_train_under_torchrun_without_out_is_refused(monkeypatch, capsys):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    assert main(["train", "--method", "pn_vlad", "--profile", "smoke", "--synthetic"]) == 2
+    err = capsys.readouterr().err
+    assert "needs --out DIR" in err and "Traceback" not in err

@@ -144,3 +144,15 @@ def test_train_writes_the_run_that_run_then_reuses(synthetic_smoke_root, tmp_pat
     assert rc == 0 and "reuse" in out and run.name in out
     rc, out, _ = _run(train, capsys)
     assert rc == 0 and "already trained" in out and str(run) in out
+
+
+def test_a_corrupt_evaluation_bin_fails_before_any_training(synthetic_smoke_root, tmp_path, prbench_home, capsys):
+    from fixtures_data import clone_tree, replace_bytes
+
+    root = clone_tree(synthetic_smoke_root, tmp_path / "benchmark_datasets")
+    bad = sorted(root.glob("oxford/*/pointcloud_20m/*.bin"))[0]     # a test submap, not a training one
+    replace_bytes(bad, bad.read_bytes()[:1000])
+    rc, _, err = _run(["run", "--methods", "pn_vlad", "--datasets", "oxford", "--synthetic", "--data-root", str(root),
+                       "--profile", "smoke", "--results", str(tmp_path / "results")], capsys)
+    assert rc == 2 and bad.name in err and "wrong size" in err and "Traceback" not in err
+    assert not list((tmp_path / "results").glob("runs/*/*/*")), "a run was started before the data was checked"

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from prbench.cli import main
+from prbench.data.sources import dataset_names
 
 TABLES = ["ablation", "baseline", "dimension", "loss", "margin", "refinement"]
 # a shorter training than the smoke profile's, so that the 15 runs of the six tables take CI seconds
@@ -36,12 +37,8 @@ def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_
                 continue
             # the number is the stored metric of the run it names
             (rid,) = r["run_ids"].split(";")
-            stored = json.loads((by_id[rid] / "metrics" / f"{r['dataset']}.json").read_text()) \
-                if (by_id[rid] / "metrics" / f"{r['dataset']}.json").is_file() else None
-            if stored is None:        # stored under the synthetic twin's name
-                twin = {"oxford": "synth-oxford", "university": "synth-us", "residential": "synth-ra",
-                        "business": "synth-bd"}[r["dataset"]]
-                stored = json.loads((by_id[rid] / "metrics" / f"{twin}.json").read_text())
+            (twin,) = dataset_names([r["dataset"]], synthetic=True)     # stored under the stand-in's name
+            stored = json.loads((by_id[rid] / "metrics" / f"{twin}.json").read_text())
             assert abs(float(r["measured"]) - stored[r["metric"]]) < 1e-3
             assert f"{stored[r['metric']]:.2f}" in md
     baseline = (tmp_path / "baseline.md").read_text()

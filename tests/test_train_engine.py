@@ -24,13 +24,9 @@ from prbench.train import (CheckpointError, TrainingDiverged, latest_checkpoint,
 METHOD = "pn_vlad"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # tiny models: torch's intra-op threads only add overhead (and the CI cores are shared)
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+# tiny models: torch's intra-op threads only add overhead (and the CI cores are shared);
+# one_thread is the shared fixture of tests/fixtures_models.py
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def smoke(*overrides):

@@ -25,12 +25,9 @@ from prbench.train import _build_model, split_descriptors, train
 METHOD = "pn_vlad"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+# tiny models: torch's intra-op threads only add overhead (and the CI cores are shared);
+# one_thread is the shared fixture of tests/fixtures_models.py
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def recall_at_1pct(model, root, es, batch_size=64):

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 
-from .run import add_data_arguments, apply_threads, open_store, resolve_data
+from .run import add_data_arguments, apply_threads, open_store, resolve_data, resolve_profile
 
 HELP = "check recall against the stored reference (non-zero exit when a cell drops or goes missing)"
 DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare AR@1% and AR@1 with the
@@ -54,14 +55,15 @@ def run(args: argparse.Namespace) -> int:
     from ..regress import (DATASET, Cell, compare, format_outcomes, method_source, read_reference,
                            released_cells, released_dir, write_reference)
     from ..registry import METHODS
-    from ..runner import PROFILES, Runner, experiment
+    from ..runner import Runner, experiment
     from ..store import code_version
-    from ..errors import UnknownNameError
 
-    if args.profile not in PROFILES:
-        raise UnknownNameError("profile", args.profile, PROFILES)
+    resolve_profile(args.profile, args.device)
     if args.tolerance < 0:
         raise PrbenchError(f"--tolerance must be at least 0, got {args.tolerance}")
+    if args.update and args.overrides:
+        raise PrbenchError("--update with --set would record a modified method as the reference",
+                           hint="drop --set, or pass --reference to write somewhere else")
     methods = METHODS.resolve_list(args.methods) if args.methods else METHODS.names()
     exps = [experiment(m, "baseline", args.profile, args.overrides, seed=0) for m in methods]
     store = open_store(args)
@@ -70,8 +72,6 @@ def run(args: argparse.Namespace) -> int:
     released = released_dir(args.released)
     # one thread unless told: a different intra-op split changes the float reductions and so the
     # training trajectory (measured: pn_vlad at smoke, 36.46 with 2 busy threads, 40.03 with one)
-    import os
-
     apply_threads(args.threads if args.threads is not None or os.environ.get("PRBENCH_THREADS") else 1)
     if not args.synthetic and args.data_root is None:
         args.synthetic = True          # the method cells run on the synthetic stand-in unless told
@@ -111,9 +111,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"{time.perf_counter() - t0:.1f} s")
 
     if args.update:
-        if args.overrides:
-            raise PrbenchError("--update with --set would record a modified method as the reference",
-                               hint="drop --set, or pass --reference to write somewhere else")
         kept = {n: reference[n] for n in skipped if n in reference}     # cells that cannot be measured here
         write_reference(ref_path, {**kept, **measured}.values())
         changed = [o for o in outcomes if o.status not in ("ok", "skipped") or any(abs(d) > 0 for d in o.diffs.values())]

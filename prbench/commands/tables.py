@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io import atomic_write_text
     from ..registry import TABLES
     from ..runner import Runner
-    from ..store import code_version
+    from ..store import code_version, run_id_of
     from ..tables import caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure, render
     from .run import format_plan
 
@@ -63,14 +63,16 @@ def run(args: argparse.Namespace) -> int:
 
     # one entry per distinct run (identity), with the union of datasets it is evaluated on
     needed: dict[str, tuple] = {}
+    run_of: dict = {}                 # experiment -> its run id
     for spec in specs:
         stored = dict(zip(spec.datasets, dataset_names(spec.datasets, synthetic=source.synthetic)))
         for exps in per_table[spec.name].values():
             for e in exps:
-                plan = runner.plan(e)
-                rid = run_key(plan.identity)
-                entry = needed.setdefault(rid, (plan, set()))
-                entry[1].update(stored.values())
+                if e not in run_of:
+                    plan = runner.plan(e)
+                    run_of[e] = run_id_of(plan.identity)
+                    needed.setdefault(run_of[e], (plan, set()))
+                needed[run_of[e]][1].update(stored.values())
     plans = [p for p, _ in needed.values()]
     print(format_plan(plans))
     print(f"{len(plans)} distinct runs for {len(specs)} table{'s' if len(specs) != 1 else ''}")
@@ -78,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     t0 = time.perf_counter()
+    for d in sorted(set().union(*(ds for _, ds in needed.values()))):
+        runner.evaluation_set(d)      # a bad evaluation tree fails now, not after hours of training
     metrics: dict = {}
     for plan, datasets in needed.values():
         exp = plan.experiment
@@ -90,14 +94,11 @@ def run(args: argparse.Namespace) -> int:
             m = dict(runner.evaluate(run_, exp, d))
             m["run_id"] = run_.run_id
             metrics[(exp, d)] = m
-    # experiments identical across tables share the metrics of their one run
-    for spec in specs:
-        for exps in per_table[spec.name].values():
-            for e in exps:
-                rid = run_key(runner.identity(e))
-                plan = needed[rid][0]
-                for d in needed[rid][1]:
-                    metrics.setdefault((e, d), metrics.get((plan.experiment, d)))
+    # experiments that resolve to the same run (across tables) share its metrics
+    for e, rid in run_of.items():
+        plan, datasets = needed[rid]
+        for d in datasets:
+            metrics.setdefault((e, d), metrics.get((plan.experiment, d)))
 
     out = store.results_dir
     data_desc = (f"synthetic stand-in ({source.size or 'custom'} size), not the real benchmark"
@@ -133,9 +134,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {path}")
     print(f"{time.perf_counter() - t0:.1f} s")
     return 0
-
-
-def run_key(identity: dict) -> str:
-    from ..store import run_id_of
-
-    return run_id_of(identity)

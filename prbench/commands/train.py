@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 
 HELP = "train one method on one protocol (checkpoints, resume, any registered loss)"
@@ -11,7 +12,7 @@ DESCRIPTION = """Train a method card's recipe on the baseline or refine protocol
 
 Checkpoints go to the run store (results/runs/<method>/<protocol>/<run-id>/) unless --out names a
 folder; an interrupted run (Ctrl-C, SIGTERM, a crash) continues where it stopped when started
-again with the same arguments. Several processes (DDP): torchrun --nproc_per_node N -m prbench.cli train ...
+again with the same arguments. Several processes (DDP): torchrun --nproc_per_node N -m prbench.cli train ... --out DIR
 
 examples:
   prbench train --method soe --protocol baseline --synthetic --profile cpu
@@ -50,73 +51,53 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cards import load_card
-    from ..data.sources import protocol as get_protocol, resolve_source
+    from ..data.sources import resolve_source
+    from ..embed import resolve_device
     from ..errors import PrbenchError
-    from ..registry import LOSSES, METHODS
+    from ..runner import Runner, experiment
+    from ..train import train
+    from .run import apply_threads
 
-    # every name first, before any work
-    method = METHODS.canonical(args.method)
-    proto = get_protocol(args.protocol)["name"]
-    overrides = list(args.overrides)
-    if args.loss is not None:
-        overrides.append(f"loss.name={LOSSES.canonical(args.loss)}")
-    card = load_card("methods", method, profile=args.profile, overrides=overrides)
+    # every name first, before any work (the card, its blocks and its loss: runner.experiment)
+    exp = experiment(args.method, args.protocol, args.profile, args.overrides, loss=args.loss, seed=args.seed)
+    method, proto, card = exp.method, exp.protocol, exp.card()
     if args.max_steps is not None and args.max_steps < 1:
         raise PrbenchError(f"--max-steps must be at least 1, got {args.max_steps}")
     if args.checkpoint_minutes <= 0:
         raise PrbenchError(f"--checkpoint-minutes must be positive, got {args.checkpoint_minutes}")
-
-    from ..data.queries import training_set, validation_set
-    from ..embed import resolve_device
-
-    if args.threads is not None:
-        if args.threads < 1:
-            raise PrbenchError(f"--threads must be at least 1, got {args.threads}")
-        import torch
-
-        torch.set_num_threads(args.threads)
+    if args.out is None and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        # every rank would take the run's lock in turn while rank 0 waits for the others to join
+        raise PrbenchError("prbench train under torchrun needs --out DIR (the run store's lock admits one process)",
+                           hint="torchrun --nproc_per_node N -m prbench.cli train ... --out DIR")
+    apply_threads(args.threads)
 
     device = resolve_device(args.device)
     progress = not args.quiet
     source = resolve_source(args.data_root, synthetic=args.synthetic, size=args.size, seed=0)
-    ts = training_set(source, proto, progress=progress)
-    try:
-        vs = validation_set(source, proto, progress=progress)
-    except PrbenchError as e:
-        log.warning("no validation loss: %s", e.message)
-        vs = None
-    if vs is not None and len(vs) == 0:
-        vs = None
+    store = None
+    if args.out is None:                  # the run store, exactly as prbench run trains (and reuses) it
+        from ..paths import default_results_dir
+        from ..store import RunStore
 
-    from ..train import TrainingInterrupted, train
+        store = RunStore(default_results_dir())
+        store.check_writable()
+    runner = Runner(source, store, device=str(device), progress=progress,
+                    checkpoint_minutes=args.checkpoint_minutes)
 
+    # SIGINT/SIGTERM: the engine saves a checkpoint first; prbench.cli says where it is
     t0 = time.perf_counter()
-    try:
-        if args.out is not None:          # a plain folder: checkpoints and the log, no run store
-            result = train(card, ts, source.root, args.out, validation_set=vs, device=device, seed=args.seed,
-                           resume=args.resume, progress=progress, checkpoint_minutes=args.checkpoint_minutes,
-                           max_steps=args.max_steps)
-        else:                             # the run store, exactly as prbench run trains (and reuses) it
-            from ..paths import default_results_dir
-            from ..runner import Runner, experiment
-            from ..store import RunStore
-
-            store = RunStore(default_results_dir())
-            store.check_writable()
-            exp = experiment(method, proto, args.profile, args.overrides, loss=args.loss, seed=args.seed)
-            runner = Runner(source, store, device=str(device), progress=progress,
-                            checkpoint_minutes=args.checkpoint_minutes)
-            runner._training[proto], runner._validation[proto] = ts, vs
-            run_ = runner.ensure_trained(exp, max_steps=args.max_steps, resume=args.resume)
-            result = runner.last_result
-            if result is None:            # stored and finished: nothing to do
-                print(f"{method} ({card.profile}) on {proto}: already trained in {run_.path} "
-                      f"(prbench runs lists it; --out DIR trains a fresh copy elsewhere)")
-                return 0
-    except TrainingInterrupted as e:
-        print(f"prbench: interrupted; checkpoint {e.checkpoint} saved. Run the same command again to continue.")
-        return 128 + int(e.signum)
+    if store is None:                     # a plain folder: checkpoints and the log, no run store
+        result = train(card, runner.training_set(proto), source.root, args.out,
+                       validation_set=runner.validation_set(proto), device=device, seed=args.seed,
+                       resume=args.resume, progress=progress, checkpoint_minutes=args.checkpoint_minutes,
+                       max_steps=args.max_steps)
+    else:
+        run_ = runner.ensure_trained(exp, max_steps=args.max_steps, resume=args.resume)
+        result = runner.last_result
+        if result is None:                # stored and finished: nothing to do
+            print(f"{method} ({card.profile}) on {proto}: already trained in {run_.path} "
+                  f"(prbench runs lists it; --out DIR trains a fresh copy elsewhere)")
+            return 0
     wall = time.perf_counter() - t0
     last = result.history[-1] if result.history else {}
     loss = last.get("train_loss")

@@ -24,14 +24,9 @@ from prbench.losses import build_loss
 CLOUDS_PER_STEP = 2 * (1 + 2 + 18 + 1)  # PointNetVLAD's 44
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # both sides of every comparison on one intra-op thread: on a 2-core machine shared with other
-    # work, torch's thread pool makes small ops 10-30x slower and the ratios meaningless
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+# tiny models: torch's intra-op threads only add overhead (and the CI cores are shared);
+# one_thread is the shared fixture of tests/fixtures_models.py
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
