@@ -115,9 +115,11 @@ def embed(model: torch.nn.Module, data_root: str | os.PathLike, files: Sequence[
     root = Path(data_root)
     dataset = _FileClouds([root / f for f in files], model_num_points(model))
     workers = default_workers() if workers is None else workers
+    # its own generator: a DataLoader draws its base seed from the global RNG otherwise, and
+    # whether it runs (a cache miss) would shift the training's dropout stream (issue 11)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False,
                                          num_workers=workers if len(dataset) > batch_size else 0,
-                                         pin_memory=dev.type == "cuda")
+                                         pin_memory=dev.type == "cuda", generator=torch.Generator())
     return _run(model, loader, len(dataset), dev, progress, "embedding")
 
 

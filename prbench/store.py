@@ -43,7 +43,7 @@ log = logging.getLogger("prbench.store")
 #: the parts of the package whose source decides a trained result; a change there is a new code
 #: version (and so new run ids), a change elsewhere (CLI, tables, docs) is not
 RESULT_CODE = ("nn", "models.py", "losses.py", "mining.py", "train.py", "embed.py", "evaluate.py",
-               "data/tuples.py", "data/queries.py", "data/layout.py")
+               "data/tuples.py", "data/subsample.py", "data/queries.py", "data/layout.py")
 
 STATUS_TRAINING = "training"
 STATUS_TRAINED = "trained"
@@ -139,6 +139,10 @@ class Run:
 
     def descriptors_path(self, dataset: str) -> Path:
         return self.path / "descriptors" / f"{dataset}.npz"
+
+    def untrained_metrics_path(self, dataset: str) -> Path:
+        """Metrics of the network this run started from (before its first step)."""
+        return self.path / "untrained" / f"{dataset}.json"
 
     def metrics(self, dataset: str) -> dict | None:
         p = self.metrics_path(dataset)

@@ -10,8 +10,8 @@ from fixtures_train import hand_set
 
 from prbench.data.layout import read_bin, write_bin
 from prbench.data.tuples import (CloudStore, choose_other_negative, epoch_batches, epoch_order,
-                                 load_cloud, random_angles, rotate_z, rotation_matrices, sample_tuple,
-                                 subsample_indices)
+                                 load_cloud, random_angles, rotate_z, rotation_matrices, sample_tuple)
+from prbench.data.subsample import farthest_point_indices
 
 # rows on a street (northing in metres, easting 0):
 #  row:      0    1    2    3     4     5     6      7
@@ -136,19 +136,17 @@ def test_epoch_order_is_a_seeded_permutation_and_batches_drop_the_remainder():
     assert [x.tolist() for x in b] == [o[0:3].tolist(), o[3:6].tolist(), o[6:9].tolist()]
 
 
-def test_clouds_are_float32_and_reduced_profiles_keep_one_fixed_subset(tmp_path):
+def test_clouds_are_float32_and_reduced_profiles_keep_the_farthest_points(tmp_path, prbench_home):
     pts = np.random.default_rng(0).normal(size=(4096, 3))
     write_bin(tmp_path / "a.bin", pts)
     full = load_cloud(tmp_path / "a.bin")
     assert full.dtype == np.float32 and np.array_equal(full, read_bin(tmp_path / "a.bin").astype(np.float32))
-    keep = subsample_indices(1024)
+    keep = farthest_point_indices(read_bin(tmp_path / "a.bin"), 1024)
     assert len(keep) == 1024 and np.all(np.diff(keep) > 0)
-    assert np.array_equal(keep, subsample_indices(1024))
     assert np.array_equal(load_cloud(tmp_path / "a.bin", 1024), full[keep])
-    assert subsample_indices(4096) is None
 
 
-def test_cloud_store_in_memory_and_on_demand_agree(tmp_path):
+def test_cloud_store_in_memory_and_on_demand_agree(tmp_path, prbench_home):
     files = []
     for k in range(5):
         write_bin(tmp_path / f"{k}.bin", np.full((4096, 3), k, dtype=np.float64))

@@ -9,7 +9,8 @@ themselves. A query with fewer than P positives, fewer than N negatives or no po
 
 Clouds are read from the ``.bin`` files once, as float32, into memory (:class:`CloudStore`), with
 a torch ``DataLoader`` and worker processes; a profile with fewer than 4096 points per cloud keeps
-one fixed subset of the points (:func:`subsample_indices`), the same at training and evaluation.
+the points farthest point sampling picks in each file (:mod:`prbench.data.subsample`), the same at
+training, mining and evaluation.
 Augmentation: a rotation about z by U(-90°, +90°) per cloud, ``pc @ [[c,-s,0],[s,c,0],[0,0,1]]``
 (``get_rotated_tuple``; PCAN and SOE-Net use it).
 """
@@ -30,7 +31,7 @@ from ..errors import PrbenchError
 from .layout import POINTS_PER_SUBMAP, read_bin
 
 __all__ = [
-    "subsample_indices", "load_cloud", "load_clouds", "CloudStore", "rotation_matrices", "rotate_z",
+    "load_cloud", "load_clouds", "CloudStore", "rotation_matrices", "rotate_z",
     "random_angles", "QueryTuple", "FAULTS", "choose_positives", "choose_other_negative",
     "random_negatives", "negative_count", "sample_tuple", "epoch_order", "epoch_batches", "progress_enabled",
     "default_workers",
@@ -40,10 +41,6 @@ log = logging.getLogger("prbench.data.tuples")
 
 #: reasons a tuple is faulty (the official code prints FAULTY TUPLE / NO OTHER NEG)
 FAULTS = ("few_positives", "few_negatives", "no_other_negative")
-
-# a fixed seed for the point subset of reduced profiles: the same points at training and evaluation
-_SUBSAMPLE_SEED = 20210619
-
 
 def progress_enabled(progress: bool = True) -> bool:
     """Progress bars unless turned off here or by ``PRBENCH_NO_PROGRESS=1``."""
@@ -58,39 +55,38 @@ def default_workers() -> int:
 
 # -- clouds --------------------------------------------------------------------------------------
 
-def subsample_indices(num_points: int, total: int = POINTS_PER_SUBMAP) -> np.ndarray | None:
-    """The point indices a cloud keeps when a profile uses fewer than ``total`` points.
+def load_cloud(path: str | os.PathLike, num_points: int = POINTS_PER_SUBMAP, *,
+               keep: np.ndarray | None = None) -> np.ndarray:
+    """One submap as a ``(num_points, 3)`` float32 array (read as float64, as the format is).
 
-    One fixed random subset (sorted, so the file's point order is kept); ``None`` for all points.
-    """
-    if num_points == total:
-        return None
-    if not 0 < num_points < total:
-        raise PrbenchError(f"model.num_points must be between 1 and {total}, got {num_points}",
-                           hint=f"the benchmark's .bin files hold {total} points each")
-    rng = np.random.default_rng(_SUBSAMPLE_SEED)
-    return np.sort(rng.permutation(total)[:num_points])
-
-
-def load_cloud(path: str | os.PathLike, num_points: int = POINTS_PER_SUBMAP) -> np.ndarray:
-    """One submap as a ``(num_points, 3)`` float32 array (read as float64, as the format is)."""
+    Fewer than 4096 points: the ones farthest point sampling keeps (:mod:`prbench.data.subsample`);
+    ``keep``: those indices when the caller has them already."""
     pts = read_bin(path)
-    keep = subsample_indices(num_points, pts.shape[0])
+    if keep is None and num_points != pts.shape[0]:
+        from .subsample import subset_indices
+
+        keep = subset_indices([path], num_points, total=pts.shape[0], progress=False)[0]
     if keep is not None:
         pts = pts[keep]
     return np.ascontiguousarray(pts, dtype=np.float32)
 
 
 class _FileClouds(torch.utils.data.Dataset):
-    def __init__(self, paths: Sequence[Path], num_points: int):
+    """Clouds read from files; the kept points of every file are looked up (or computed) once."""
+
+    def __init__(self, paths: Sequence[Path], num_points: int, *, progress: bool = False):
+        from .subsample import subset_indices
+
         self.paths = list(paths)
         self.num_points = num_points
+        self.keep = subset_indices(self.paths, num_points, progress=progress) if self.paths else None
 
     def __len__(self) -> int:
         return len(self.paths)
 
     def __getitem__(self, k: int) -> torch.Tensor:
-        return torch.from_numpy(load_cloud(self.paths[k], self.num_points))
+        keep = None if self.keep is None else self.keep[k]
+        return torch.from_numpy(load_cloud(self.paths[k], self.num_points, keep=keep))
 
 
 def load_clouds(data_root: str | os.PathLike, files: Sequence[str], num_points: int, *,
@@ -107,9 +103,11 @@ def load_clouds(data_root: str | os.PathLike, files: Sequence[str], num_points: 
         return out
     workers = default_workers() if workers is None else workers
     batch = 32
-    loader = torch.utils.data.DataLoader(_FileClouds(paths, num_points), batch_size=batch,
+    # its own generator: a DataLoader draws its base seed from the global RNG otherwise, and
+    # whether it runs (a cache miss) would shift the training's dropout stream (issue 11)
+    loader = torch.utils.data.DataLoader(_FileClouds(paths, num_points, progress=progress), batch_size=batch,
                                          num_workers=workers if len(paths) > batch else 0,
-                                         shuffle=False)
+                                         shuffle=False, generator=torch.Generator())
     done = 0
     with tqdm(total=len(paths), desc=desc, unit="cloud", disable=not progress_enabled(progress),
               leave=False) as bar:
@@ -143,12 +141,18 @@ class CloudStore:
             budget = float(os.environ.get("PRBENCH_CLOUD_CACHE_GB", "16")) * 1e9
             preload = self.nbytes <= budget
         self.clouds: np.ndarray | None = None
+        self._keep: list[np.ndarray] | None = None
         if preload:
             self.clouds = load_clouds(self.data_root, self.files, self.num_points, workers=workers,
                                       progress=progress, desc=desc)
-        elif decided:
-            log.info("%s: %.1f GB is over PRBENCH_CLOUD_CACHE_GB; clouds are read from disk on demand",
-                     desc, self.nbytes / 1e9)
+        else:
+            from .subsample import subset_indices
+
+            self._keep = subset_indices([self.data_root / f for f in self.files], self.num_points,
+                                        workers=workers, progress=progress) if self.files else None
+            if decided:
+                log.info("%s: %.1f GB is over PRBENCH_CLOUD_CACHE_GB; clouds are read from disk on demand",
+                         desc, self.nbytes / 1e9)
 
     def __len__(self) -> int:
         return len(self.files)
@@ -162,7 +166,8 @@ class CloudStore:
         idx = np.asarray(list(indices) if not isinstance(indices, np.ndarray) else indices, dtype=np.int64)
         if self.clouds is not None:
             return self.clouds[idx]
-        return np.stack([load_cloud(self.data_root / self.files[k], self.num_points) for k in idx])
+        return np.stack([load_cloud(self.data_root / self.files[k], self.num_points,
+                                    keep=None if self._keep is None else self._keep[k]) for k in idx])
 
 
 # -- augmentation --------------------------------------------------------------------------------
