@@ -165,9 +165,17 @@ class _BatchNormRows(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, weight, bias, bn, relu):  # noqa: D401
         if bn.training:
-            out, mean, invstd = torch.native_batch_norm(x, weight, bias, None, None, True, 0.0, bn.eps)
+            # Two passes over the rows: the mean by torch's cascade summation, then the variance
+            # of the centred rows. torch.native_batch_norm accumulates the rows one after another,
+            # which in float32 loses ~M·ε of |mean|/std: 6e-5 std at 12,288 rows and
+            # |mean|/std = 18 (SOE-Net's first OE unit), against 2.5e-6 here and TF's 3.2e-6.
+            mean = x.mean(0)
+            out = x - mean
+            var = torch.linalg.vecdot(out.t(), out.t()) if out.shape[0] > 0 else mean.clone()
+            var.div_(max(x.shape[0], 1))
+            invstd = torch.rsqrt(var + bn.eps)
+            out.mul_(invstd * weight).add_(bias)
             with torch.no_grad():
-                var = (invstd.double().pow(-2) - bn.eps).clamp_min(0).to(x.dtype)
                 _update_running(bn, mean, var, x.shape[0])
         else:
             mean = bn.running_mean.clone()

@@ -11,7 +11,10 @@ a ratio on the same machine (the CPU is shared: read the best of the rounds, ``m
   method at the paper profile batch (12 clouds × 4096 points; PointNetVLAD also at its own 44) and
   at the cpu profile's batch (``methods/_profiles.yaml``; a cpu-like fallback when it has none);
 * PointNetVLAD's 44 × 4096 step with the plain PyTorch layers (``nn.BatchNorm`` composition, the
-  T-Net's full 1024-wide backward, ``F.normalize``) in place of the fused ones.
+  T-Net's full 1024-wide backward, ``F.normalize``) in place of the fused ones;
+* training-mode batch norm of a row matrix (12 clouds × 1024 points × 64 channels, SOE-Net's
+  first OE unit at the cpu profile), forward: prbench's two-pass statistics (issue 11,
+  item 6: 2.5e-6 error where the one-pass kernel has 6e-5) vs ``torch.native_batch_norm``.
 
 Peak memory: ``extra_info["peak_rss_gb"]`` is the process's peak resident set during the rounds
 (``VmHWM``, reset through ``/proc/self/clear_refs`` before them; Linux only) and
@@ -59,6 +62,29 @@ def peak_memory(benchmark):
 def _cloud(b: int, n: int = N, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     return (torch.rand(b, n, 3, generator=g) * 2 - 1) * torch.tensor([1.0, 1.0, 0.3])
+
+
+# -- batch norm statistics -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("impl", ["two_pass", "native_one_pass"])
+def test_bench_batch_norm_rows_training(benchmark, impl):
+    """The training-mode forward (statistics, normalisation, running averages); the backward is
+    the same formula either way."""
+    from prbench.nn.layers import BatchNorm
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(12 * 1024, 64, generator=g) + 18.0
+    bn = BatchNorm(64).train()
+    if impl == "two_pass":
+        def step():
+            with torch.no_grad():
+                return bn(x)
+    else:
+        def step():
+            with torch.no_grad():
+                return torch.native_batch_norm(x, bn.weight, bn.bias, bn.running_mean, bn.running_var, True,
+                                               bn.momentum, bn.eps)[0]
+    benchmark.pedantic(step, rounds=50, warmup_rounds=5)
 
 
 # -- S8N -------------------------------------------------------------------------------------------
