@@ -33,7 +33,7 @@ from .errors import DataError
 
 log = logging.getLogger("prbench.evaluate")
 
-__all__ = ["average_recall", "RecallResult", "PairRecall", "one_percent_threshold"]
+__all__ = ["average_recall", "chance_recall", "RecallResult", "PairRecall", "one_percent_threshold"]
 
 
 def one_percent_threshold(database_size: int) -> int:
@@ -182,6 +182,42 @@ def _neighbour_csr(query_sets, lens_q: list[int], lens_db: list[int]):
     offsets = np.zeros(R + 1, dtype=np.int64)
     np.cumsum(lens_q, out=offsets[1:])
     return offsets, ptr, idx
+
+def chance_recall(database_sizes: Sequence[int], query_sets, query_sizes: Sequence[int] | None = None
+                  ) -> dict[str, float]:
+    """AR@1 and AR@1% of descriptors that carry no information: the expectation, under a uniformly
+    random ranking of each database run, of the protocol's macro average (the same skipped queries
+    and excluded pairs). A query with t true neighbours among N database submaps is found in the
+    first k with probability ``1 − C(N − t, k) / C(N, k)`` (k = 1, and the 1 % cut-off).
+
+    ``query_sets``: as for :func:`average_recall`; ``query_sizes``: the queries per run (default:
+    the lengths of ``query_sets``).
+    """
+    lens_db = [int(n) for n in database_sizes]
+    R = len(lens_db)
+    lens_q = [len(query_sets[n]) for n in range(R)] if query_sizes is None else [int(n) for n in query_sizes]
+    offsets, ptr, _ = _neighbour_csr(query_sets, lens_q, lens_db)
+    counts = np.diff(ptr).reshape(-1, R)          # (all queries, database runs): true neighbours
+    at1, at1p = [], []
+    for m in range(R):
+        N = lens_db[m]
+        k = min(one_percent_threshold(N), 25, N)
+        for n in range(R):
+            if n == m:
+                continue
+            t = counts[offsets[n]:offsets[n + 1], m].astype(np.float64)
+            t = t[t > 0]
+            if not len(t) or N == 0:
+                continue
+            at1.append(100.0 * float(np.mean(t / N)))
+            miss = np.ones_like(t)
+            for j in range(k):
+                miss *= np.clip((N - t - j) / (N - j), 0.0, 1.0)
+            at1p.append(100.0 * float(np.mean(1.0 - miss)))
+    nan = float("nan")
+    return {"recall_at_1": float(np.mean(at1)) if at1 else nan,
+            "recall_at_1pct": float(np.mean(at1p)) if at1p else nan}
+
 
 _U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
 

@@ -26,7 +26,7 @@ from .store import STATUS_TRAINED, Run, RunStore, environment, run_identity
 log = logging.getLogger("prbench.run")
 
 #: the synthetic tree that goes with each profile when --synthetic names no tree
-PROFILE_SYNTHETIC_SIZE = {"smoke": "smoke", "cpu": "cpu", "paper": "full"}
+PROFILE_SYNTHETIC_SIZE = {"smoke": "smoke", "regress": "smoke", "cpu": "cpu", "paper": "full"}
 PROFILES = tuple(PROFILE_SYNTHETIC_SIZE)
 
 
@@ -244,9 +244,6 @@ class Runner:
             return self._evaluate(self.store.load(run.path), exp, dataset)
 
     def _evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
-        from .embed import embed
-        from .evaluate import average_recall
-
         es = self.evaluation_set(dataset)
         stored = run.metrics(es.dataset)
         if stored is not None and stored.get("evaluation_hash") == es.data_hash \
@@ -255,7 +252,90 @@ class Runner:
         if not run.trained:
             raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
         card = exp.card()
-        model = self._model(run, card)
+        metrics, desc, lens = self._measure(self._model(run, card), card, es)
+        atomic_save(run.descriptors_path(es.dataset),
+                    lambda f: np.savez_compressed(f, descriptors=desc, run_lengths=np.asarray(lens),
+                                                  runs=np.asarray(es.runs)))
+        metrics["checkpoint"] = run.manifest.get("checkpoint")
+        run.write_metrics(es.dataset, metrics)
+        return metrics
+
+    def evaluate_fit(self, run: Run, exp: Experiment) -> dict:
+        """Metrics of a trained run on the places it was trained on
+        (:func:`prbench.data.queries.training_places_set`), stored in the run's metrics."""
+        from .data.queries import training_places_set
+
+        with self.store.lock(run):
+            run = self.store.load(run.path)
+            es = training_places_set(self.training_set(exp.protocol))
+            stored = run.metrics(es.dataset)
+            if stored is not None and stored.get("evaluation_hash") == es.data_hash \
+                    and stored.get("checkpoint") == run.manifest.get("checkpoint"):
+                return stored
+            if not run.trained:
+                raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
+            card = exp.card()
+            metrics, _, _ = self._measure(self._model(run, card), card, es)
+            metrics["checkpoint"] = run.manifest.get("checkpoint")
+            run.write_metrics(es.dataset, metrics)
+            return metrics
+
+    #: training batches whose statistics the "data statistics" untrained baseline averages
+    CALIBRATION_BATCHES = 20
+
+    def evaluate_untrained(self, run: Run, exp: Experiment, dataset: str) -> dict:
+        """Metrics of the network ``exp``'s training starts from (:func:`prbench.train.initial_model`:
+        the same seed, weights and running statistics, no step taken), stored beside the run's own:
+        the baseline that says what training added. ``["data_statistics"]``: the same weights with
+        every batch norm's statistics averaged over 20 training batches
+        (:func:`prbench.train.calibrate_batch_norms`), the network a training step actually sees."""
+        import json
+
+        from .io import atomic_write_json
+        from .train import calibrate_batch_norms, initial_model
+
+        es = self.evaluation_set(dataset)
+        path = run.untrained_metrics_path(es.dataset)
+        if path.is_file():
+            try:
+                stored = json.loads(path.read_text())
+                if stored.get("evaluation_hash") == es.data_hash and "data_statistics" in stored:
+                    return stored
+            except (OSError, json.JSONDecodeError):
+                log.warning("%s is unreadable; it will be recomputed", path)
+        card = exp.card()
+        metrics, _, _ = self._measure(initial_model(card, exp.seed), card, es)
+        metrics["untrained"] = "initial running statistics"
+        from .embed import resolve_device
+
+        dev = resolve_device(self.device)
+        batches = [b.to(dev) for b in self._calibration_batches(exp, card)]
+        calibrated, _, _ = self._measure(
+            calibrate_batch_norms(initial_model(card, exp.seed).to(dev), batches), card, es)
+        metrics["data_statistics"] = {k: calibrated[k] for k in ("recall_at_1", "recall_at_1pct", "recall_at_n")}
+        atomic_write_json(path, metrics)
+        return metrics
+
+    def _calibration_batches(self, exp: Experiment, card: Card) -> list:
+        """20 batches of one training step's size, drawn from the training set with the run's seed."""
+        from .data.tuples import CloudStore
+
+        ts = self.training_set(exp.protocol)
+        tr = card.data.get("train", {})
+        per_batch = int(tr.get("queries_per_batch", 1)) * (1 + int(tr.get("positives", 2))
+                                                             + int(tr.get("negatives", 8)) + 1)
+        n = min(len(ts.files), per_batch * self.CALIBRATION_BATCHES)
+        pick = np.random.default_rng([int(exp.seed), 0xCA11B]).permutation(len(ts.files))[:n]
+        store = CloudStore(self.source.root, [ts.files[i] for i in pick], int(card.get("model.num_points", 4096)),
+                           workers=0, progress=False)
+        clouds = store.get(np.arange(n))
+        return [clouds[i:i + per_batch] for i in range(0, n, per_batch) if n - i >= 2]
+
+    def _measure(self, model, card: Card, es) -> tuple[dict, np.ndarray, list[int]]:
+        """Embed ``es``'s submaps with ``model`` and evaluate them: (metrics, descriptors, run lengths)."""
+        from .embed import embed
+        from .evaluate import average_recall, chance_recall
+
         t0 = time.perf_counter()
         files = [f for run_files in es.database_files for f in run_files]
         log.info("embedding %s: %d submaps", es.dataset, len(files))
@@ -275,18 +355,17 @@ class Runner:
             queries = [database[n][rows] for n, rows in enumerate(es.query_rows)]
         seconds = time.perf_counter() - t0
         result = average_recall(database, queries, es)
-        atomic_save(run.descriptors_path(es.dataset),
-                    lambda f: np.savez_compressed(f, descriptors=desc, run_lengths=np.asarray(lens),
-                                                  runs=np.asarray(es.runs)))
+        chance = chance_recall(lens, es, [len(q) for q in queries])
         metrics = {
             "dataset": es.dataset, "evaluation_hash": es.data_hash,
-            "checkpoint": run.manifest.get("checkpoint"), "num_database": int(sum(lens)),
+            "num_database": int(sum(lens)),
             "num_queries": int(es.num_queries), "embed_seconds": round(seconds, 2),
             "clouds_per_second": round(len(files) / seconds, 2) if seconds > 0 else None,
+            "chance_recall_at_1": round(chance["recall_at_1"], 4),
+            "chance_recall_at_1pct": round(chance["recall_at_1pct"], 4),
             **result.to_dict(),
         }
-        run.write_metrics(es.dataset, metrics)
-        return metrics
+        return metrics, desc, lens
 
     def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[Run, dict[str, dict]]:
         """Train (or reuse) and evaluate ``exp`` under one hold of the run's lock: a second process

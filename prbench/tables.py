@@ -303,3 +303,95 @@ def recall_curves_figure(curves: list[dict], path, title: str) -> None:
     g.figure.suptitle(title, y=1.04, fontsize=9)
     atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
     plt.close(g.figure)
+
+
+# -- what training adds ---------------------------------------------------------------------------
+
+LEARNING_COLUMNS = ["method", "variant", "overrides", "protocol", "dataset", "profile", "seed",
+                    "chance_recall_at_1", "untrained_recall_at_1", "untrained_bn_recall_at_1",
+                    "trained_recall_at_1", "gain_recall_at_1", "untrained_recall_at_1pct",
+                    "trained_recall_at_1pct", "steps", "run_id"]
+
+
+def learning_row(label: str, exp, dataset: str, trained: dict, untrained: dict, run_id: str,
+                 steps: int | None) -> dict:
+    """One row of the learning table: a run's trained metrics beside its untrained network's."""
+    t1, u1 = float(trained["recall_at_1"]), float(untrained["recall_at_1"])
+    bn = (untrained.get("data_statistics") or {}).get("recall_at_1")
+    return {
+        "method": exp.method, "variant": label, "overrides": ";".join(exp.overrides),
+        "protocol": exp.protocol, "dataset": dataset, "profile": exp.profile, "seed": exp.seed,
+        "chance_recall_at_1": round(float(trained.get("chance_recall_at_1", float("nan"))), 2),
+        "untrained_recall_at_1": round(u1, 2),
+        "untrained_bn_recall_at_1": None if bn is None else round(float(bn), 2),
+        "trained_recall_at_1": round(t1, 2),
+        "gain_recall_at_1": round(t1 - u1, 2),
+        "untrained_recall_at_1pct": round(float(untrained["recall_at_1pct"]), 2),
+        "trained_recall_at_1pct": round(float(trained["recall_at_1pct"]), 2),
+        "steps": steps, "run_id": run_id,
+    }
+
+
+def render_learning(rows: Sequence[dict], caption: str) -> str:
+    """Markdown of the learning table (one line per run and evaluation set)."""
+    from tabulate import tabulate
+
+    body = []
+    for r in rows:
+        chance = r["chance_recall_at_1"]
+        times = r["trained_recall_at_1"] / chance if chance and chance > 0 else math.nan
+        body.append([r["variant"], r["protocol"], DATASET_LABELS.get(r["dataset"], r["dataset"]),
+                     _fmt(chance), _fmt(r["untrained_recall_at_1"]), _fmt(r["untrained_bn_recall_at_1"]),
+                     _fmt(r["trained_recall_at_1"]),
+                     f"{r['gain_recall_at_1']:+.2f}", _fmt(times, 1) + "x", str(r["steps"] or "–"),
+                     f"`{r['run_id']}`"])
+    headers = ["Run", "Protocol", "Dataset", "chance AR@1", "untrained AR@1",
+               "untrained, data BN AR@1", "trained AR@1", "gain", "trained / chance", "steps", "run"]
+    return "\n".join([
+        "### What training adds: each run's network before and after training", "", caption, "",
+        tabulate(body, headers=headers, tablefmt="github", disable_numparse=True), "",
+        "*Untrained*: the network the run starts from (the same seed, weights and batch-norm running "
+        "statistics, no step taken), evaluated as the trained one is; its running statistics are the "
+        "initial 0 and 1, so every batch norm is an identity. *Untrained, data BN*: the same weights "
+        "with the batch norms' statistics averaged over 20 training batches, the network the first "
+        "training step sees (batch statistics). *Gain*: trained minus untrained. *Chance*: the expected AR@1 of "
+        "descriptors that carry no information (a random ranking of each database run, the same "
+        "skipped queries). The training curve of every run: `figures/training_curves.png`.", ""])
+
+
+def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: str) -> None:
+    """Training loss (mean of each block of steps) and validation loss (epoch ends) of each run,
+    one panel per run (seaborn)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+    import seaborn as sns
+
+    from .io import atomic_save
+
+    rows = []
+    for label, h in histories:
+        curve = h.get("curve") or []
+        if curve:
+            rows += [{"run": label, "step": c["step"], "loss": c["loss"], "series": "training"} for c in curve]
+        else:  # runs from before the curve was recorded: the epoch means
+            steps = 0
+            for e in h.get("epochs", []):
+                steps += int(e.get("steps") or 0)
+                if e.get("train_loss") is not None:
+                    rows.append({"run": label, "step": steps, "loss": e["train_loss"], "series": "training"})
+        rows += [{"run": label, "step": v["step"], "loss": v["loss"], "series": "validation"}
+                 for v in h.get("validation", []) if v.get("loss") is not None]
+    if not rows:
+        return
+    df = pd.DataFrame(rows)
+    sns.set_theme(style="whitegrid", context="paper")
+    g = sns.relplot(data=df, x="step", y="loss", hue="series", col="run", col_wrap=4, kind="line",
+                    height=2.2, aspect=1.3, facet_kws={"sharey": False, "sharex": False}, markers=True)
+    g.set_axis_labels("optimiser step", "loss")
+    g.set_titles("{col_name}", size=7)
+    g.figure.suptitle(title, y=1.02, fontsize=9)
+    atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=110, bbox_inches="tight"))
+    plt.close(g.figure)

@@ -82,7 +82,7 @@ __all__ = [
     "train", "TrainResult", "Recipe", "load_checkpoint", "read_checkpoint", "save_checkpoint",
     "latest_checkpoint", "learning_rate", "bn_decay", "TrainingDiverged", "TrainingInterrupted",
     "CheckpointError", "CHECKPOINT_FORMAT", "train_step", "split_descriptors", "model_hash",
-    "weights_digest",
+    "weights_digest", "initial_model", "calibrate_batch_norms", "CURVE_STEPS",
 ]
 
 log = logging.getLogger("prbench.train")
@@ -91,6 +91,8 @@ log = logging.getLogger("prbench.train")
 CHECKPOINT_FORMAT = 1
 _MAGIC = b"PRBENCH-CHECKPOINT\n"
 _KEEP = 2
+#: the training curve (history.json "curve"): the mean loss of each block of this many steps
+CURVE_STEPS = 32
 
 
 class CheckpointError(PrbenchError):
@@ -386,6 +388,43 @@ def _build_model(card: Card) -> torch.nn.Module:
     return build_model(card)
 
 
+def initial_model(card: Card, seed: int = 0) -> torch.nn.Module:
+    """The network a run of ``card`` with ``seed`` starts from, before its first step (the same
+    weights and running statistics as the engine's), in eval mode: the untrained baseline of the
+    learning table. The global random states are left as they were."""
+    with torch.random.fork_rng(devices=[]):
+        py, npstate = random.getstate(), np.random.get_state()
+        try:
+            _seed_everything(seed)
+            model = _build_model(card)
+        finally:
+            random.setstate(py)
+            np.random.set_state(npstate)
+    return model.eval()
+
+
+@torch.no_grad()
+def calibrate_batch_norms(model: torch.nn.Module, batches) -> torch.nn.Module:
+    """Set every batch norm's running statistics to the average of its batch statistics over
+    ``batches`` (clouds ``(B, N, 3)``; training-mode forward passes, no gradient, no step), then
+    return the model in eval mode. Applied to :func:`initial_model`, it gives the untrained
+    network as a batch-normalised network is used: normalised with the statistics of the data,
+    which is what a training step's forward pass sees (batch statistics), not the initial
+    running averages (0 and 1: batch norm as an identity)."""
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in bns]
+    model.train()
+    try:
+        for k, clouds in enumerate(batches):
+            for m in bns:
+                m.momentum = 1.0 / (k + 1)          # the running average of k + 1 batches
+            model(clouds)
+    finally:
+        for m, mom in zip(bns, saved):
+            m.momentum = mom
+    return model.eval()
+
+
 def load_checkpoint(path: str | os.PathLike, card: Card | None = None, *,
                     map_location: Any = "cpu") -> tuple[torch.nn.Module, dict]:
     """The model of a checkpoint (eval mode) and the checkpoint's payload.
@@ -638,7 +677,7 @@ class _Engine:
         r = self.recipe
         _seed_everything(self.seed)
         self.sampler = np.random.default_rng([self.seed, 0x5A3D1E, self.dist.rank])
-        self.raw_model = _build_model(self.card).to(self.device)
+        self.raw_model = _build_model(self.card).to(self.device)   # initial_model() builds the same
         self.raw_model.train()
         if r.bn_unscheduled is not None:
             # a reduced profile's short run: the batch norms the TF code leaves at a library decay
@@ -664,6 +703,8 @@ class _Engine:
         self.epoch, self.iteration, self.step = 0, 0, 0
         self.history: list[dict] = []
         self.validation: list[dict] = []
+        self.curve: list[dict] = []          # mean training loss every CURVE_STEPS steps
+        self.curve_acc = [0.0, 0]
         self.stats = _new_epoch_stats()
         self.complete = False
         self.last_checkpoint: Path | None = None
@@ -708,6 +749,8 @@ class _Engine:
         self.epoch, self.iteration, self.step = state["epoch"], state["iteration"], state["step"]
         self.history = list(state["history"])
         self.validation = list(state.get("validation", []))
+        self.curve = list(state.get("curve", []))
+        self.curve_acc = list(state.get("curve_acc", [0.0, 0]))
         self.stats = dict(state["epoch_stats"])
         self.complete = bool(state.get("complete"))
         rng = state["rng"]
@@ -744,6 +787,7 @@ class _Engine:
                 "miner": self.miner.state_dict() if hasattr(self.miner, "state_dict") else {},
                 "epoch": self.epoch, "iteration": self.iteration, "step": self.step,
                 "history": self.history, "validation": self.validation, "epoch_stats": self.stats,
+                "curve": self.curve, "curve_acc": self.curve_acc,
                 "complete": self.complete, "rng": rng, "replica_digests": digests, "saved_at": time.time(),
             }
             save_checkpoint(path, payload)
@@ -753,7 +797,8 @@ class _Engine:
             atomic_write_json(self.out_dir / "history.json",
                               {"card": self.card.name, "profile": self.card.profile, "step": self.step,
                                "complete": self.complete, "epochs": self.history,
-                               "validation": self.validation})
+                               "validation": self.validation, "curve": self.curve,
+                               "curve_steps": CURVE_STEPS})
         if self.dist.enabled:
             self.dist.sum([0], self.device)  # nobody runs ahead of a checkpoint being written
         self.last_checkpoint = path
@@ -867,7 +912,7 @@ class _Engine:
             return agreed["finite"]
 
         try:
-            while self.epoch < r.epochs:
+            while self.epoch < r.epochs and not (self.max_steps is not None and self.step >= self.max_steps):
                 self.scheduler.set_epoch(self.epoch)
                 batches = epoch_batches(epoch_order(len(self.ts), self.seed, self.epoch, limit),
                                         r.queries_per_batch)[rank::world][:per_epoch]
@@ -910,6 +955,12 @@ class _Engine:
                         s["data_seconds"] += t1 - t0
                         s["model_seconds"] += t2 - t1
                         recent = (recent + [value])[-50:]
+                        self.curve_acc[0] += value
+                        self.curve_acc[1] += 1
+                        if self.step % CURVE_STEPS == 0:
+                            self.curve.append({"step": self.step, "epoch": self.epoch,
+                                               "loss": self.curve_acc[0] / self.curve_acc[1]})
+                            self.curve_acc = [0.0, 0]
                         if self.miner.due(self.epoch, i):
                             self.refresh_miner()
                         if r.validation_every and self.step % r.validation_every == 0 and self.rank0:

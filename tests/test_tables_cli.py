@@ -47,12 +47,27 @@ def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_
         png = tmp_path / "figures" / f"recall_at_n_{protocol}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
+    # what training adds: every run beside its untrained network, on every set it is evaluated on
+    learning = list(csv.DictReader((tmp_path / "learning.csv").open()))
+    assert {"method", "dataset", "profile", "untrained_recall_at_1", "trained_recall_at_1",
+            "run_id"} <= set(learning[0])
+    assert {r["run_id"] for r in learning} == set(by_id)
+    for r in learning:
+        (twin,) = dataset_names([r["dataset"]], synthetic=True)
+        trained = json.loads((by_id[r["run_id"]] / "metrics" / f"{twin}.json").read_text())
+        untrained = json.loads((by_id[r["run_id"]] / "untrained" / f"{twin}.json").read_text())
+        assert float(r["trained_recall_at_1"]) == round(trained["recall_at_1"], 2)
+        assert float(r["untrained_recall_at_1"]) == round(untrained["recall_at_1"], 2)
+        assert 0 < float(r["chance_recall_at_1"]) < 50          # about 1 in the submaps of a run
+    assert "What training adds" in (tmp_path / "learning.md").read_text()
+    assert (tmp_path / "figures" / "training_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
     # a second call reuses every run and writes the same tables
-    before = {n: (tmp_path / f"{n}.md").read_text() for n in TABLES}
+    before = {n: (tmp_path / f"{n}.md").read_text() for n in [*TABLES, "learning"]}
     mtimes = {p: p.stat().st_mtime_ns for r in runs for p in (r / "checkpoints").glob("*.ckpt")}
     assert main([*args, "--stored-only"]) == 0
     plan = capsys.readouterr().out.split("distinct runs")[0]
     assert plan.count("  reuse  ") == 15 and "(new)" not in plan
-    assert {n: (tmp_path / f"{n}.md").read_text() for n in TABLES} == before
+    assert {n: (tmp_path / f"{n}.md").read_text() for n in [*TABLES, "learning"]} == before
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
     assert not [p for p in Path(tmp_path).rglob("*.tmp")]

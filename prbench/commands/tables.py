@@ -12,7 +12,8 @@ HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figur
 DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinement, ablation, loss,
 dimension, margin) from stored runs, training (or resuming) the runs that are missing: cells shared
 between tables are trained once. Writes <results>/<table>.md and .csv (measured beside the paper's
-numbers) and <results>/figures/recall_at_n_<protocol>.png.
+numbers), <results>/figures/recall_at_n_<protocol>.png, and <results>/learning.md and .csv (each
+run of those tables: its untrained and trained recall) with <results>/figures/training_curves.png.
 
 examples:
   prbench tables --synthetic --profile smoke
@@ -132,5 +133,57 @@ def run(args: argparse.Namespace) -> int:
         path = out / "figures" / f"recall_at_n_{protocol}.png"
         recall_curves_figure(cs, path, f"Average recall @N, {protocol} protocol, profile {profile}, {data_desc}")
         print(f"wrote {path}")
+    _write_learning(runner, store, needed, per_table, specs, out, profile, data_desc, code, seeds)
     print(f"{time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def _write_learning(runner, store, needed, per_table, specs, out, profile, data_desc, code, seeds) -> None:
+    """results/learning.md and .csv (every distinct run: untrained and trained recall on each set it
+    is evaluated on) and figures/training_curves.png (each run's training and validation loss)."""
+    import csv
+    import io
+    import json
+
+    from ..io import atomic_write_text
+    from ..store import run_id_of
+    from ..tables import LEARNING_COLUMNS, learning_row, render_learning, training_curves_figure
+
+    labels: dict[str, str] = {}     # run id -> the first table label that names it
+    for spec in specs:
+        for v, exps in per_table[spec.name].items():
+            for e in exps:
+                rid = run_id_of(runner.identity(e))
+                labels.setdefault(rid, v.key if not e.overrides else f"{v.key} ({spec.name})")
+    rows, histories = [], []
+    for rid, (plan, datasets) in needed.items():
+        run_ = store.find(rid, plan.experiment.protocol)
+        if run_ is None or not run_.trained:
+            continue
+        exp = plan.experiment
+        label = labels.get(rid, exp.describe())
+        for d in sorted(datasets):
+            trained = run_.metrics(d)
+            if trained is None:
+                continue
+            untrained = runner.evaluate_untrained(run_, exp, d)
+            rows.append(learning_row(label, exp, d, trained, untrained, rid, run_.manifest.get("steps")))
+        hist = run_.path / "history.json"
+        if hist.is_file():
+            histories.append((f"{label} [{rid[:6]}]", json.loads(hist.read_text())))
+    order = {"oxford": 0, "synth-oxford": 0}
+    rows.sort(key=lambda r: (r["protocol"], order.get(r["dataset"], 1), r["dataset"], r["variant"]))
+    caption = (f"*Profile `{profile}`, data: {data_desc}, {len(seeds)} seed{'s' if len(seeds) != 1 else ''}, "
+               f"code {code}; every distinct run of the tables {', '.join(s.name for s in specs)}.*")
+    atomic_write_text(out / "learning.md", render_learning(rows, caption))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=LEARNING_COLUMNS + ["data", "code_version"], lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({**r, "data": data_desc, "code_version": code})
+    atomic_write_text(out / "learning.csv", buf.getvalue())
+    print(f"wrote {out / 'learning.md'} and .csv")
+    if histories:
+        path = out / "figures" / "training_curves.png"
+        training_curves_figure(histories, path, f"Training curves, profile {profile}, {data_desc}")
+        print(f"wrote {path}")

@@ -652,6 +652,29 @@ def _queries_rule(card: Mapping) -> str:
     return rule
 
 
+def training_places_set(ts: "TrainingSet", dataset: str | None = None, radius: float = 25.0) -> EvaluationSet:
+    """The evaluation protocol applied to the places a training set holds (``prbench regress``'s
+    *fit* metric): one "run" per run of the training set (of ``dataset``, default its first),
+    every training submap of it both database and query, true neighbours the submaps of another
+    run within ``radius`` (25 m, the evaluation radius). What it measures is how well a network
+    retrieves the places it was trained on, which a broken training loop or loss ruins even at a
+    budget too small to change the recall of unseen places."""
+    parts = [p for p in ts.parts if dataset is None or p[0] == dataset]
+    if dataset is None and parts:
+        parts = [p for p in parts if p[0] == parts[0][0]]
+    if len(parts) < 2:
+        raise PrbenchError(f"the {ts.protocol} {ts.kind} set has {len(parts)} run(s) of "
+                           f"{dataset or 'its first dataset'}: the training-places recall needs two")
+    name = parts[0][0]
+    db_files = [ts.files[s:e] for _, _, s, e in parts]
+    db_coords = [ts.coords[s:e] for _, _, s, e in parts]
+    q_rows = [np.arange(e - s) for _, _, s, e in parts]
+    ptr, idx = evaluation_neighbours(db_coords, q_rows, radius)
+    data_hash = _hash({"training_places": ts.data_hash, "dataset": name, "radius": float(radius)})
+    return EvaluationSet(f"{name}-training-places", [run for _, run, _, _ in parts], db_files, db_coords,
+                         q_rows, ptr, idx, data_hash, radius=radius)
+
+
 def build_evaluation_set(report, dataset: str) -> EvaluationSet:
     """The evaluation set of one dataset from a validated tree."""
     card = report.cards[dataset]
