@@ -2,36 +2,62 @@
 # scales a run to the hardware through the common model: keys and the train: schedule, never the
 # structure. `paper` is the cards as written.
 #
-# What a profile may change: points per cloud, local feature width, NetVLAD clusters, descriptor
-# size; epochs, training queries per epoch, negatives per tuple, the mining cadence and the
-# validation batches. It never removes or swaps a block, a loss or the schedule's form.
+# What a profile may change: points per cloud (fewer than 4096: farthest point sampling of each
+# submap, prbench/data/subsample.py), layer widths, NetVLAD clusters, descriptor size, the number
+# of centroids a set abstraction samples (cards keep its ratio to the points); epochs, training
+# queries per epoch, negatives per tuple, the learning rate, the rotation augmentation, the mining
+# cadence and the validation batches. It never removes or swaps a block, a loss or the schedule's
+# form. A card adds what differs for its backbone under `profiles:` (methods/_point_oe.yaml).
 paper:
   summary: the method cards as published (4096 points, 1024-d local features, K = 64, D = 256, 20 epochs)
 
 cpu:
-  summary: minutes per method on one CPU core with the synthetic tree at --size cpu (1,024 training submaps, 1,024 tuples per run)
-  model: {num_points: 256, local_dim: 64, clusters: 8, output_dim: 32}
+  summary: about ten minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, 1,024 tuples per run)
+  # Measured on synth-oxford (cpu size, seed 0; results/README.md): at this budget the rotation
+  # augmentation of the SOE-Net/PCAN recipe (U(-90, 90) deg per cloud) keeps every network that
+  # uses it below its untrained start (PN_VLAD-S 26.7 with it against 31.5 untrained, 40.0
+  # without), and 256 points hold too little local structure for PointNet++ and PointOE (a
+  # training-free bag of local shapes: 8.7 AR@1 at 256, 19.0 at 512, 36.9 at all 4,096 points).
+  # The cards set what differs by backbone (methods/_point_oe.yaml, pnpp_vlad.yaml, pcan.yaml).
+  model: {num_points: 512, local_dim: 64, clusters: 8, output_dim: 32}
   train:
-    # 2 epochs of 512 training queries: the six tables (16 runs, PCAN and PN++VLAD ~1 s a step)
-    # fit in about 1.5 hours of one core; measured AR@1% of pn_vlad on synth-oxford: 27.5
-    # untrained, 42.6 after 3 epochs of all 1,024 queries
     epochs: 2
     max_queries_per_epoch: 512
     negatives: 8
-    lr: 1.0e-4            # measured: 5e-4 overfits these short runs (recall below the untrained network)
+    lr: 1.0e-4            # PointNet-based cards; batch-normalised per-point backbones 1e-3 (their cards)
+    rotation: false
     bn_decay: {unscheduled: 0.9}   # loupe NetVLAD's 0.999 would leave the running averages at their start
     mining: {start_epoch: 1, refresh_every: 256, refresh_offset: 29, sampled: 400, hard: 4}
     validation: {every: 0, batches: 5}
   eval: {batch_size: 64}
 
 smoke:
-  summary: seconds per method on the smoke tree, for tests and CI (not a result)
+  summary: seconds per method on the smoke tree, for tests (not a result)
   model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
   train:
     epochs: 3
     max_queries_per_epoch: 24
     negatives: 4
     lr: 1.0e-4
+    rotation: false
+    bn_decay: {unscheduled: 0.9}
+    mining: {start_epoch: 1, refresh_every: 8, refresh_offset: 3, sampled: 64, hard: 2}
+    validation: {every: 0, batches: 2}
+  eval: {batch_size: 64}
+
+regress:
+  summary: the recall regression check (prbench regress, CI) on the smoke tree; long enough that training moves every method's recall of the places it trained on
+  # the smoke sizes, 8 epochs of 24 queries (192 steps): a deliberately broken loss then drops
+  # every method's recall of its training places (the "fit" metric of prbench regress) far below
+  # what the working loss reaches (tests/test_regress.py); the test-set recall alone cannot show
+  # the training of the batch-normalised backbones at this budget
+  model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
+  train:
+    epochs: 8
+    max_queries_per_epoch: 24
+    negatives: 4
+    lr: 1.0e-4
+    rotation: false
     bn_decay: {unscheduled: 0.9}
     mining: {start_epoch: 1, refresh_every: 8, refresh_offset: 3, sampled: 64, hard: 2}
     validation: {every: 0, batches: 2}

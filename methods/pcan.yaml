@@ -27,3 +27,13 @@ loss:
   name: lazy_quadruplet   # PCAN train.py: lazy_quadruplet_loss 0.5 / 0.2 (§5)
   positive: closest       # pcan_cls.py best_pos_distance: reduce_min (§5)
 # train: the base recipe is PCAN-TF's (1 query, 2 pos, 8 neg, rotation, 5 of 4000 every 10000; §6)
+profiles:
+  # the attention map's set abstraction samples 1/16 of the points (256 of 4096): the reduced
+  # profiles keep that ratio (at 512 points a fixed 256 would make every other point a centroid,
+  # another structure, and cost 5x: 2.3 s against 0.47 s a step)
+  cpu:
+    model: {attention: {npoint: 32}}
+  smoke:
+    model: {attention: {npoint: 16}}
+  regress:
+    model: {attention: {npoint: 16}}

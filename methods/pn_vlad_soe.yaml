@@ -4,12 +4,7 @@ title: PN_VLAD-SOE
 paper: "Xia et al., SOE-Net, CVPR 2021 (Table 3 / Table 4: SOE-Net's network with the lazy quadruplet loss)"
 source: "Yan-Xia/SOE-Net:soe.py"
 summary: PointOE + self-attention + loupe NetVLAD, lazy quadruplet loss
-base: _base.yaml
+base: _point_oe.yaml
 model:
-  backbone:
-    name: point_oe
-    radii: [0.1, 0.1, 0.25, 0.5]
-    oe_widths: [64, 64, 128, 256]
-    conv_widths: [64, 128, 256]
   attention: {name: self_attention, reduction: 4}
 # loss (lazy quadruplet, hardest positive) and train (SOE-Net's recipe): the base, see pn_vlad_s.yaml

@@ -19,3 +19,18 @@ model:
     fp_mlps: [[256, 256], [256, 256], [256, 128], [128, 128, 128]]
 # loss and train: the base (lazy quadruplet as Table 3; hardest positive and SOE-Net's recipe,
 # because the SOE-Net authors trained this ablation with their code; the paper does not say more)
+profiles:
+  # the set abstractions keep their sampling ratios (1/4, 1/16, 1/64, 1/256 of the points: 3.4 s
+  # against 0.52 s a step at 512 points), and batch norm on every per-point layer needs the step
+  # size of the PointOE cards (methods/_point_oe.yaml)
+  cpu:
+    model: {backbone: {npoints: [128, 32, 8, 2]}}
+    train: {lr: 1.0e-3}
+  smoke:
+    model: {backbone: {npoints: [64, 16, 4, 1]}}
+    train: {lr: 1.0e-3}
+  regress:
+    # measured (recall of the training places after 192 steps, working / sign-swapped loss):
+    # 36.5 / 31.4 at 1e-3 (the check could not tell them apart), 31.4 / 22.9 at 1e-4, 57.7 / 25.4 at 3e-4
+    model: {backbone: {npoints: [64, 16, 4, 1]}}
+    train: {lr: 3.0e-4}

@@ -4,13 +4,8 @@ title: SOE-Net
 paper: "Xia et al., SOE-Net, CVPR 2021"
 source: "Yan-Xia/SOE-Net:soe.py, train.py, tf_ops/pointSIFT_op"
 summary: PointOE + self-attention + loupe NetVLAD, HPHN quadruplet loss
-base: _base.yaml
+base: _point_oe.yaml
 model:
-  backbone:               # §4.5
-    name: point_oe
-    radii: [0.1, 0.1, 0.25, 0.5]
-    oe_widths: [64, 64, 128, 256]
-    conv_widths: [64, 128, 256]
   attention: {name: self_attention, reduction: 4}   # attention_unit in vlad_forward (§4.5)
 loss:
   name: hphn_quadruplet   # SOE-Net train.py: HPHN_quadruplet_loss (§5), one hinge
