@@ -166,3 +166,24 @@ def test_the_same_place_in_another_run_is_closer_in_a_simple_descriptor(syntheti
                      for i in np.nonzero(near.any(1) & far.any(1))[0]]
     assert np.mean(ratios) < 0.8
     assert np.mean(wins) >= 0.75
+
+
+def test_local_shape_features_name_lines_planes_and_scatter():
+    from prbench.data.synthetic.difficulty import local_shape_descriptor, local_shape_features
+
+    rng = np.random.default_rng(0)
+    line = np.c_[np.linspace(-0.5, 0.5, 400), np.zeros(400), np.zeros(400)] + rng.normal(0, 1e-4, (400, 3))
+    wall = np.c_[rng.uniform(-0.5, 0.5, 2000), np.zeros(2000), rng.uniform(-0.5, 0.5, 2000)]   # a vertical plane
+    ground = wall[:, [0, 2, 1]]                                                            # a horizontal plane
+    blob = rng.normal(0, 0.02, (2000, 3))
+    lin, pla, sca, ver = local_shape_features(line, 0.1).mean(0)
+    assert lin > 0.95 and sca < 0.01
+    lin, pla, sca, ver = local_shape_features(wall, 0.1).mean(0)
+    assert pla > 0.5 and pla > lin and sca < 0.01 and ver > 0.99   # normal horizontal: a vertical surface
+    assert local_shape_features(ground, 0.1)[:, 3].mean() < 0.01
+    assert local_shape_features(blob, 0.1)[:, 2].mean() > 0.3
+    assert local_shape_features(np.array([[0.0, 0, 0], [1.0, 1, 1]]), 0.1).shape == (0, 4)  # < 3 neighbours
+    d = local_shape_descriptor(wall)
+    assert d.shape == (256,) and np.isclose(np.linalg.norm(d), 1.0)
+    # translation-invariant, as the relative coordinates PointNet++ and PointOE group
+    np.testing.assert_allclose(local_shape_descriptor(wall + 0.3), d, atol=1e-12)

@@ -1,12 +1,19 @@
-"""How hard is a synthetic set? Recall of hand-crafted global descriptors, PointNetVLAD protocol.
+"""How hard is a synthetic set? Recall of hand-crafted descriptors, PointNetVLAD protocol.
 
-Two training-free descriptors of a normalised submap, both computed with numpy:
+Three training-free descriptors of a normalised submap, computed with numpy and scikit-learn:
 
 * ``polar``: a scan-context-like polar occupancy: the highest point per (ring, sector) cell of the
   top view (20 rings x 60 sectors), flattened; submaps share their first frame's heading, so no
   sector shift is searched;
 * ``histogram``: a joint histogram of the planar range and the height of the points (16 x 12),
-  invariant to the heading.
+  invariant to the heading;
+* ``local_shape``: a bag of local shapes, the information a network built on local neighbourhoods
+  (PointNet++, PointOE) can find: per point, the eigenvalues λ1 ≥ λ2 ≥ λ3 of the covariance of
+  its neighbours within radius 0.1 (itself included, at least 3 points) give linearity
+  (λ1 − λ2)/λ1, planarity (λ2 − λ3)/λ1 and scattering λ3/λ1, and the normal (the eigenvector of
+  λ3) its verticality 1 − |n_z|; the joint histogram of the four (4 bins each) over the submap's
+  points, square-rooted and L2-normalised. Invariant to translation and to the heading, like the
+  relative coordinates those networks group.
 
 :func:`handcrafted_recall` evaluates them as the benchmark evaluates a network: per ordered pair of
 runs (database m, queries n, m != n), a KD-tree on the database descriptors, a query counts as
@@ -22,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["polar_descriptor", "histogram_descriptor", "DESCRIPTORS", "handcrafted_recall",
-           "recall_over_pairs"]
+__all__ = ["polar_descriptor", "histogram_descriptor", "local_shape_features", "local_shape_descriptor",
+           "DESCRIPTORS", "handcrafted_recall", "recall_over_pairs"]
 
 
 def polar_descriptor(points: np.ndarray, rings: int = 20, sectors: int = 60) -> np.ndarray:
@@ -47,7 +54,37 @@ def histogram_descriptor(points: np.ndarray, r_bins: int = 16, z_bins: int = 12)
     return h / np.sqrt((h * h).sum())
 
 
-DESCRIPTORS = {"polar": polar_descriptor, "histogram": histogram_descriptor}
+def local_shape_features(points: np.ndarray, radius: float = 0.1) -> np.ndarray:
+    """``(N, 3)`` -> ``(M, 4)`` linearity, planarity, scattering, verticality of the M points with
+    at least 3 points (themselves included) within ``radius`` (see the module docstring)."""
+    from sklearn.neighbors import radius_neighbors_graph
+
+    p = np.asarray(points, dtype=np.float64)
+    graph = radius_neighbors_graph(p, radius, mode="connectivity", include_self=True)
+    count = np.asarray(graph.sum(axis=1)).ravel()
+    keep = count >= 3
+    if not keep.any():
+        return np.zeros((0, 4))
+    graph, count = graph[keep], count[keep]
+    mean = (graph @ p) / count[:, None]
+    second = (graph @ (p[:, :, None] * p[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3) / count[:, None, None]
+    cov = second - mean[:, :, None] * mean[:, None, :]
+    w, v = np.linalg.eigh(cov)                        # ascending eigenvalues
+    w = np.maximum(w, 0.0)
+    l3, l2, l1 = w[:, 0], w[:, 1], np.maximum(w[:, 2], 1e-30)
+    return np.stack([(l1 - l2) / l1, (l2 - l3) / l1, l3 / l1, 1.0 - np.abs(v[:, 2, 0])], axis=1)
+
+
+def local_shape_descriptor(points: np.ndarray, radius: float = 0.1, bins: int = 4) -> np.ndarray:
+    h, _ = np.histogramdd(np.clip(local_shape_features(points, radius), 0.0, 1.0), bins=bins,
+                          range=[(0.0, 1.0)] * 4)
+    h = np.sqrt(h.reshape(-1))
+    n = np.sqrt((h * h).sum())
+    return h / n if n > 0 else h
+
+
+DESCRIPTORS = {"polar": polar_descriptor, "histogram": histogram_descriptor,
+               "local_shape": local_shape_descriptor}
 
 
 def recall_over_pairs(db_desc, db_xy, q_desc, q_xy, radius: float = 25.0) -> dict:
@@ -97,15 +134,25 @@ def recall_over_pairs(db_desc, db_xy, q_desc, q_xy, radius: float = 25.0) -> dic
 
 
 def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar",
-                       runs: list[str] | None = None, centres=None, half_width: float = 150.0) -> dict:
+                       runs: list[str] | None = None, centres=None, half_width: float = 150.0,
+                       num_points: int = 4096) -> dict:
     """Recall of a hand-crafted descriptor on one set of a benchmark tree (test folders).
+
+    ``num_points``: the points per submap the descriptor sees, reduced as a profile with that
+    many points reduces them (:func:`prbench.data.tuples.load_cloud`).
 
     ``runs`` default to the card's test runs present in the tree; queries are the submaps inside
     the boxes ``centres`` (``[[northing, easting], ...]``, default the card's; empty: every
     submap is a query).
     """
     from ...cards import load_card
-    from ..layout import card_runs, read_bin, run_folders
+    from ..layout import POINTS_PER_SUBMAP, card_runs, read_bin, run_folders
+    from ..tuples import load_cloud
+
+    def points(path: Path) -> np.ndarray:
+        if num_points >= POINTS_PER_SUBMAP:
+            return read_bin(path)
+        return load_cloud(path, num_points).astype(np.float64)
     from .sets import SETS
 
     spec = SETS[dataset]
@@ -122,7 +169,7 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
         rows = (base / run / spec.test_csv).read_text().splitlines()[1:]
         stamps = [r.split(",")[0] for r in rows]
         xy = np.array([[float(v) for v in r.split(",")[1:]] for r in rows]).reshape(-1, 2)
-        desc = np.array([fn(read_bin(base / run / spec.test_folder / f"{t}.bin")) for t in stamps])
+        desc = np.array([fn(points(base / run / spec.test_folder / f"{t}.bin")) for t in stamps])
         if centres:
             c = np.asarray(centres, dtype=float)
             inside = ((np.abs(xy[:, None, 0] - c[None, :, 0]) < half_width)
@@ -134,7 +181,7 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
         q_desc.append(desc[inside])
         q_xy.append(xy[inside])
     out = recall_over_pairs(db_desc, db_xy, q_desc, q_xy)
-    out.update({"dataset": dataset, "descriptor": descriptor, "runs": len(runs),
+    out.update({"dataset": dataset, "descriptor": descriptor, "num_points": int(num_points), "runs": len(runs),
                 "queries": int(sum(len(q) for q in q_desc)),
                 "database": int(sum(len(d) for d in db_desc))})
     return out
