@@ -1,10 +1,14 @@
 """Regression check of recall numbers: fixed, seeded cells measured against a stored reference.
 
-A *cell* is one number pair (AR@1%, AR@1) that must not drop:
+A *cell* is a set of numbers that must not drop:
 
 * ``<method>/<dataset>``: every registered method (built-in and plugin) trained at a profile
-  (``smoke`` for CI) with seed 0 on the synthetic benchmark's baseline protocol and evaluated on
-  one set (``synth-oxford``); the runs go through the run store, so a second check reuses them;
+  (``regress`` for CI) with seed 0 on the synthetic benchmark's baseline protocol, measured by AR@1%
+  and AR@1 on one set (``synth-oxford``) and by ``fit_recall_at_1``, AR@1 over the training runs'
+  own places (:func:`prbench.data.queries.training_places_set`). The fit is what makes the check see
+  training: at a CI budget the test-set recall of the batch-normalised backbones (PointOE,
+  PointNet++) does not move when their loss is broken, their fit does (tests/test_regress.py).
+  The runs go through the run store, so a second check reuses them;
 * ``released/<model>/business``: the evaluator on the descriptors released by the PointNetVLAD,
   PCAN, LPD-Net and MinkLoc3D authors (``shared/data/released-descriptors``), when that folder is
   present; these pin the evaluator to outside numbers.
@@ -38,9 +42,9 @@ log = logging.getLogger("prbench.regress")
 #: innocent change of float order caused (9.4), and below what a broken method costs (a
 #: sign-swapped loss: pn_vlad_s -17.0, tests/test_regress.py).
 DEFAULT_TOLERANCE = 10.0
-METRICS = ("recall_at_1pct", "recall_at_1")
+METRICS = ("recall_at_1pct", "recall_at_1", "fit_recall_at_1")
 COLUMNS = ["cell", "kind", "method", "dataset", "protocol", "profile", "seed", "source",
-           "recall_at_1pct", "recall_at_1", "run_id", "code_version"]
+           "recall_at_1pct", "recall_at_1", "fit_recall_at_1", "run_id", "code_version"]
 #: the evaluation set of the method cells (one per method, the baseline protocol's main set)
 DATASET = "oxford"
 RELEASED_MODELS = ("pointnetvlad", "pcan", "lpd", "minkloc")
@@ -60,6 +64,8 @@ class Cell:
     recall_at_1: float | None = None
     run_id: str = ""
     code_version: str = ""
+    #: AR@1 on the places the cell's network was trained on (a method cell; None for released)
+    fit_recall_at_1: float | None = None
 
     def row(self) -> dict:
         d = {c: getattr(self, c) for c in COLUMNS}
@@ -91,7 +97,7 @@ def read_reference(path: str | os.PathLike) -> dict[str, Cell]:
         raise PrbenchError(f"no regression reference at {path}",
                            hint="record one with prbench regress --update (it measures every cell)") from None
     reader = csv.DictReader(io.StringIO(text))
-    missing = [c for c in ("cell", *METRICS) if c not in (reader.fieldnames or [])]
+    missing = [c for c in ("cell", "recall_at_1pct", "recall_at_1") if c not in (reader.fieldnames or [])]
     if missing:
         raise PrbenchError(f"{path} is not a regression reference: no column {', '.join(missing)}",
                            hint="regenerate it with prbench regress --update")
@@ -105,7 +111,7 @@ def read_reference(path: str | os.PathLike) -> dict[str, Cell]:
         cells[row["cell"]] = Cell(row["cell"], row.get("kind") or "method", row.get("method", ""),
                                   row.get("dataset", ""), row.get("protocol", ""), row.get("profile", ""), seed,
                                   row.get("source") or "built-in", values["recall_at_1pct"], values["recall_at_1"],
-                                  row.get("run_id", ""), row.get("code_version", ""))
+                                  row.get("run_id", ""), row.get("code_version", ""), values["fit_recall_at_1"])
     return cells
 
 
@@ -149,7 +155,7 @@ def compare(reference: Mapping[str, Cell], measured: Mapping[str, Cell], skipped
 
 
 def _label(metric: str) -> str:
-    return {"recall_at_1pct": "AR@1%", "recall_at_1": "AR@1"}[metric]
+    return {"recall_at_1pct": "AR@1%", "recall_at_1": "AR@1", "fit_recall_at_1": "fit AR@1"}[metric]
 
 
 def format_outcomes(outcomes: Sequence[Outcome], tolerance: float) -> str:
@@ -166,7 +172,8 @@ def format_outcomes(outcomes: Sequence[Outcome], tolerance: float) -> str:
             line += [v(o.reference, m), v(o.measured, m), "–" if d is None else f"{d:+.2f}"]
         line += [o.status, o.reason]
         rows.append(line)
-    headers = ["cell", "ref AR@1%", "AR@1%", "Δ", "ref AR@1", "AR@1", "Δ", "status", f"note (tolerance {tolerance:g} points)"]
+    headers = ["cell", "ref AR@1%", "AR@1%", "Δ", "ref AR@1", "AR@1", "Δ", "ref fit AR@1", "fit AR@1", "Δ",
+               "status", f"note (tolerance {tolerance:g} points)"]
     return tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
 
 

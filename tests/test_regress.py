@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import pytest
 
@@ -57,7 +58,7 @@ def _regress(capsys, root, results, ref, *extra):
 
 
 def test_regress_records_passes_and_catches_a_broken_method(synthetic_smoke_root, tmp_path, capsys):
-    ref = tmp_path / "reference" / "smoke.csv"
+    ref = tmp_path / "reference" / "regress.csv"
     rc, out = _regress(capsys, synthetic_smoke_root, tmp_path, ref, "--update")
     assert rc == 0 and ref.is_file() and "pn_vlad_s/synth-oxford" in out
     rows = {r["cell"]: r for r in csv.DictReader(ref.open())}
@@ -82,3 +83,30 @@ def test_regress_records_passes_and_catches_a_broken_method(synthetic_smoke_root
     rc = main(["regress", "--methods", "pn_vlad_s", "--reference", str(ref), "--synthetic", "--data-root",
                str(synthetic_smoke_root), "--results", str(tmp_path), "--update", "--set", "loss.margin=0.3"])
     assert rc == 2 and "--update with --set" in capsys.readouterr().err
+
+
+REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
+
+
+def test_a_sign_swapped_loss_regresses_every_built_in_method(synthetic_smoke_root, tmp_path, capsys):
+    """Issue 11: at the regress profile, training with the lazy quadruplet loss of swapped sign
+    (tests/broken_methods.py) drops every built-in method's cell below the committed reference by
+    more than the tolerance, so the check sees each method's training and not only its untrained
+    network (at the smoke profile it caught one method of seven). The test-set recall alone does
+    not move for the batch-normalised backbones; the recall of the training places does."""
+    from prbench.registry import METHODS
+
+    reference = read_reference(REFERENCE)
+    built_in = sorted(n for n in METHODS.names() if METHODS.entry(n).source == "built-in")
+    recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
+    assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
+    assert all(reference[f"{m}/synth-oxford"].fit_recall_at_1 is not None for m in built_in)
+    rc = main(["-q", "regress", "--methods", ",".join(built_in), "--reference", str(REFERENCE), "--synthetic",
+               "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path), "--plugin", "broken_methods",
+               "--set", "loss.name=sign_swapped_lazy_quadruplet"])
+    out = capsys.readouterr().out
+    assert rc == 1
+    for m in built_in:
+        line = next(line for line in out.splitlines() if line.startswith(f"| {m}/synth-oxford "))
+        assert "REGRESSED" in line, line
+    assert f"FAILED: {len(built_in)} cells" in out

@@ -1,4 +1,4 @@
-"""``prbench regress``: fail when a change lowers recall (CI runs it at the smoke profile)."""
+"""``prbench regress``: fail when a change lowers recall (CI runs it at the regress profile)."""
 
 from __future__ import annotations
 
@@ -10,16 +10,18 @@ import time
 from .run import add_data_arguments, apply_threads, open_store, resolve_data, resolve_profile
 
 HELP = "check recall against the stored reference (non-zero exit when a cell drops or goes missing)"
-DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare AR@1% and AR@1 with the
-reference CSV: every registered method (built-in and plugin) trained at the profile with seed 0 on
-the synthetic benchmark's baseline protocol and evaluated on synth-oxford, plus the evaluator on
-the descriptors released by the PointNetVLAD, PCAN, LPD-Net and MinkLoc3D authors (when
-shared/data/released-descriptors is present). Exit 1 when a cell drops by more than the tolerance
-or a reference cell is not measured; a cell that improves is reported, not failed. --update
-rewrites the reference and says what changed.
+DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare them with the reference CSV:
+every registered method (built-in and plugin) trained at the profile (default `regress`: the smoke
+tree, 192 training steps) with seed 0 on the synthetic benchmark's baseline protocol, measured by
+AR@1% and AR@1 on synth-oxford and by "fit AR@1", the recall of the places it was trained on (the
+metric a broken training moves for every method), plus the evaluator on the descriptors released
+by the PointNetVLAD, PCAN, LPD-Net and MinkLoc3D authors (when shared/data/released-descriptors is
+present). Exit 1 when a metric drops by more than the tolerance or a reference cell is not
+measured; a cell that improves is reported, not failed. --update rewrites the reference and says
+what changed.
 
 examples:
-  prbench regress                       # smoke profile, results/reference/smoke.csv
+  prbench regress                       # regress profile, results/reference/regress.csv
   prbench regress --methods soe,pcan
   prbench regress --update              # after an intended change of the numbers
 """
@@ -30,7 +32,8 @@ log = logging.getLogger("prbench.regress")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..regress import DEFAULT_TOLERANCE
 
-    p.add_argument("--profile", default="smoke", help="paper, cpu or smoke (default smoke)")
+    p.add_argument("--profile", default="regress",
+                   help="regress, smoke, cpu or paper (default regress: long enough that training moves every method)")
     p.add_argument("--reference", default=None, metavar="CSV",
                    help="the reference (default: <results>/reference/<profile>.csv)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="POINTS",
@@ -87,10 +90,11 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(e.method)
         run_, metrics = runner.run(e, [dataset])
         m = metrics[dataset]
+        fit = runner.evaluate_fit(run_, e)
         name = f"{e.method}/{dataset}"
         measured[name] = Cell(name, "method", e.method, dataset, e.protocol, e.profile, e.seed, method_source(e.method),
                               round(float(m["recall_at_1pct"]), 2), round(float(m["recall_at_1"]), 2),
-                              run_.run_id, code)
+                              run_.run_id, code, round(float(fit["recall_at_1"]), 2))
     skipped: dict[str, str] = {}
     if released is not None:
         measured.update(released_cells(released))
