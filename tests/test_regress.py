@@ -94,10 +94,12 @@ def test_a_sign_swapped_loss_regresses_every_built_in_method(synthetic_smoke_roo
     more than the tolerance, so the check sees each method's training and not only its untrained
     network (at the smoke profile it caught one method of seven). The test-set recall alone does
     not move for the batch-normalised backbones; the recall of the training places does."""
+    from prbench.regress import method_source
     from prbench.registry import METHODS
 
     reference = read_reference(REFERENCE)
-    built_in = sorted(n for n in METHODS.names() if METHODS.entry(n).source == "built-in")
+    built_in = sorted(n for n in METHODS.names() if method_source(n) == "built-in")
+    assert len(built_in) == 7
     recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
     assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
     assert all(reference[f"{m}/synth-oxford"].fit_recall_at_1 is not None for m in built_in)
