@@ -34,13 +34,15 @@ from .errors import PrbenchError
 
 log = logging.getLogger("prbench.regress")
 
-#: AR points a cell may drop before the check fails, measured on the 2-core CI-like machine (issue 7):
-#: repeated runs with one thread are bit-identical (spread 0.00 on all 13 cells); over seeds 0-2 a
-#: smoke cell's standard deviation is 3.3-12.3 points (the smoke evaluation set is small); the same
-#: seed with two intra-op threads instead of one (the same maths, another float summation order)
-#: moved the cells by -9.4 to +22.6 points. The default sits just above the largest drop such an
-#: innocent change of float order caused (9.4), and below what a broken method costs (a
-#: sign-swapped loss: pn_vlad_s -17.0, tests/test_regress.py).
+#: AR points a cell may drop before the check fails, measured on the 2-core CI-like machine.
+#: Repeated one-thread runs are bit-identical. An innocent change of the float summation order
+#: (two intra-op threads instead of one) moved the test-set cells by -9.4 to +22.6 points at the
+#: old smoke profile (issue 7) and by -11.0 to +19.2 at the regress profile, the fit cells by
+#: -6.1 to +7.8 (issue 11, 7 cells); another dropout stream (the RNG draws of a loader) moved
+#: PCAN's fit by 10.3 (82.2 against 92.4), the one innocent change measured that reaches the
+#: tolerance; a sign-swapped loss drops every built-in method's fit by
+#: 26 to 58 points (tests/test_regress.py). The tolerance sits above what float order does to the
+#: fit and below what a broken training does; the test-set cells are why the check pins one thread.
 DEFAULT_TOLERANCE = 10.0
 METRICS = ("recall_at_1pct", "recall_at_1", "fit_recall_at_1")
 COLUMNS = ["cell", "kind", "method", "dataset", "protocol", "profile", "seed", "source",
