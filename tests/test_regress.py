@@ -52,13 +52,15 @@ def test_reference_round_trip_and_bad_files(tmp_path):
 
 
 def _regress(capsys, root, results, ref, *extra):
-    rc = main(["-q", "regress", "--methods", "pn_vlad_s", "--reference", str(ref), "--synthetic",
+    # the smoke profile: this test is about recording, passing and skipping; catching a broken
+    # training is test_a_sign_swapped_loss_regresses_every_built_in_method's, at the regress profile
+    rc = main(["-q", "regress", "--profile", "smoke", "--methods", "pn_vlad_s", "--reference", str(ref), "--synthetic",
                "--data-root", str(root), "--results", str(results), *extra])
     return rc, capsys.readouterr().out
 
 
-def test_regress_records_passes_and_catches_a_broken_method(synthetic_smoke_root, tmp_path, capsys):
-    ref = tmp_path / "reference" / "regress.csv"
+def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys):
+    ref = tmp_path / "reference" / "smoke.csv"
     rc, out = _regress(capsys, synthetic_smoke_root, tmp_path, ref, "--update")
     assert rc == 0 and ref.is_file() and "pn_vlad_s/synth-oxford" in out
     rows = {r["cell"]: r for r in csv.DictReader(ref.open())}
@@ -72,13 +74,6 @@ def test_regress_records_passes_and_catches_a_broken_method(synthetic_smoke_root
     assert rc == 0 and "no regression" in out
     assert f"{recorded:.2f}" in out and "plugin method not installed" in out
 
-    # the loss with its sign swapped (tests/broken_methods.py): the check fails with its table
-    rc, out = _regress(capsys, synthetic_smoke_root, tmp_path, ref, "--plugin", "broken_methods",
-                       "--set", "loss.name=sign_swapped_lazy_quadruplet")
-    assert rc == 1
-    line = next(line for line in out.splitlines() if line.startswith("| pn_vlad_s/synth-oxford"))
-    assert "REGRESSED" in line and f"{recorded:.2f}" in line
-    assert "FAILED: 1 cell" in out
     # --update refuses to record a modified method
     rc = main(["regress", "--methods", "pn_vlad_s", "--reference", str(ref), "--synthetic", "--data-root",
                str(synthetic_smoke_root), "--results", str(tmp_path), "--update", "--set", "loss.margin=0.3"])
@@ -110,5 +105,5 @@ def test_a_sign_swapped_loss_regresses_every_built_in_method(synthetic_smoke_roo
     assert rc == 1
     for m in built_in:
         line = next(line for line in out.splitlines() if line.startswith(f"| {m}/synth-oxford "))
-        assert "REGRESSED" in line, line
+        assert "REGRESSED" in line and f"{reference[f'{m}/synth-oxford'].fit_recall_at_1:.2f}" in line, line
     assert f"FAILED: {len(built_in)} cells" in out
