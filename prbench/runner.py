@@ -244,7 +244,20 @@ class Runner:
             return self._evaluate(self.store.load(run.path), exp, dataset)
 
     def _evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
-        es = self.evaluation_set(dataset)
+        return self._evaluate_on(run, exp, self.evaluation_set(dataset), keep_descriptors=True)
+
+    def evaluate_fit(self, run: Run, exp: Experiment) -> dict:
+        """Metrics of a trained run on the places it was trained on
+        (:func:`prbench.data.queries.training_places_set`), stored in the run's metrics."""
+        from .data.queries import training_places_set
+
+        with self.store.lock(run):
+            es = training_places_set(self.training_set(exp.protocol))
+            return self._evaluate_on(self.store.load(run.path), exp, es, keep_descriptors=False)
+
+    def _evaluate_on(self, run: Run, exp: Experiment, es, *, keep_descriptors: bool) -> dict:
+        """The stored metrics of ``run`` on ``es`` when they are of this set and checkpoint, else
+        computed and stored (with the descriptors when ``keep_descriptors``)."""
         stored = run.metrics(es.dataset)
         if stored is not None and stored.get("evaluation_hash") == es.data_hash \
                 and stored.get("checkpoint") == run.manifest.get("checkpoint"):
@@ -253,32 +266,13 @@ class Runner:
             raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
         card = exp.card()
         metrics, desc, lens = self._measure(self._model(run, card), card, es)
-        atomic_save(run.descriptors_path(es.dataset),
-                    lambda f: np.savez_compressed(f, descriptors=desc, run_lengths=np.asarray(lens),
-                                                  runs=np.asarray(es.runs)))
+        if keep_descriptors:
+            atomic_save(run.descriptors_path(es.dataset),
+                        lambda f: np.savez_compressed(f, descriptors=desc, run_lengths=np.asarray(lens),
+                                                      runs=np.asarray(es.runs)))
         metrics["checkpoint"] = run.manifest.get("checkpoint")
         run.write_metrics(es.dataset, metrics)
         return metrics
-
-    def evaluate_fit(self, run: Run, exp: Experiment) -> dict:
-        """Metrics of a trained run on the places it was trained on
-        (:func:`prbench.data.queries.training_places_set`), stored in the run's metrics."""
-        from .data.queries import training_places_set
-
-        with self.store.lock(run):
-            run = self.store.load(run.path)
-            es = training_places_set(self.training_set(exp.protocol))
-            stored = run.metrics(es.dataset)
-            if stored is not None and stored.get("evaluation_hash") == es.data_hash \
-                    and stored.get("checkpoint") == run.manifest.get("checkpoint"):
-                return stored
-            if not run.trained:
-                raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
-            card = exp.card()
-            metrics, _, _ = self._measure(self._model(run, card), card, es)
-            metrics["checkpoint"] = run.manifest.get("checkpoint")
-            run.write_metrics(es.dataset, metrics)
-            return metrics
 
     #: training batches whose statistics the "data statistics" untrained baseline averages
     CALIBRATION_BATCHES = 20
