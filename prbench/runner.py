@@ -285,6 +285,7 @@ class Runner:
         (:func:`prbench.train.calibrate_batch_norms`), the network a training step actually sees."""
         import json
 
+        from .embed import resolve_device
         from .io import atomic_write_json
         from .train import calibrate_batch_norms, initial_model
 
@@ -300,8 +301,6 @@ class Runner:
         card = exp.card()
         metrics, _, _ = self._measure(initial_model(card, exp.seed), card, es)
         metrics["untrained"] = "initial running statistics"
-        from .embed import resolve_device
-
         dev = resolve_device(self.device)
         batches = [b.to(dev) for b in self._calibration_batches(exp, card)]
         calibrated, _, _ = self._measure(

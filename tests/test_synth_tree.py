@@ -187,3 +187,24 @@ def test_local_shape_features_name_lines_planes_and_scatter():
     assert d.shape == (256,) and np.isclose(np.linalg.norm(d), 1.0)
     # translation-invariant, as the relative coordinates PointNet++ and PointOE group
     np.testing.assert_allclose(local_shape_descriptor(wall + 0.3), d, atol=1e-12)
+
+
+def test_handcrafted_recall_sees_the_points_a_profile_keeps(synthetic_smoke_root):
+    from prbench.data.synthetic.difficulty import handcrafted_recall, recall_over_pairs
+    from prbench.data.tuples import load_cloud
+
+    spec = SETS["synth-oxford"]
+    runs = _runs(synthetic_smoke_root, "synth-oxford")[:2]
+    got = handcrafted_recall(synthetic_smoke_root, "synth-oxford", "histogram", runs=runs, centres=[],
+                             num_points=256)
+    desc, xy = [], []
+    for run in runs:                          # the same, one cloud at a time through the loader
+        df = read_locations(synthetic_smoke_root / spec.folder / run / spec.test_csv)
+        desc.append(np.array([histogram_descriptor(load_cloud(synthetic_smoke_root / spec.folder / run
+                                                              / spec.test_folder / f"{t}.bin", 256))
+                              for t in df["timestamp"]]))
+        xy.append(df[["northing", "easting"]].to_numpy())
+    want = recall_over_pairs(desc, xy, desc, xy)
+    assert got["num_points"] == 256 and got["recall@1"] == pytest.approx(want["recall@1"])
+    full = handcrafted_recall(synthetic_smoke_root, "synth-oxford", "histogram", runs=runs, centres=[])
+    assert full["num_points"] == 4096 and full["recall@1"] != got["recall@1"]

@@ -38,9 +38,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import csv
-    import io
-
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
     from ..io import atomic_write_text
@@ -113,13 +110,8 @@ def run(args: argparse.Namespace) -> int:
         cells = collect(spec, measured_lookup(per_table[spec.name], metrics, dmap))
         md, rows = render(spec, cells, caption_for(spec, profile=profile, data=data_desc, seeds=seeds, code=code))
         atomic_write_text(out / f"{spec.name}.md", md)
-        buf = io.StringIO()
-        if rows:
-            w = csv.DictWriter(buf, fieldnames=list(rows[0]) + ["profile", "data", "code_version"])
-            w.writeheader()
-            for r in rows:
-                w.writerow({**r, "profile": profile, "data": data_desc, "code_version": code})
-        atomic_write_text(out / f"{spec.name}.csv", buf.getvalue())
+        _write_csv(out / f"{spec.name}.csv", rows, list(rows[0]) if rows else [],
+                   {"profile": profile, "data": data_desc, "code_version": code})
         print(f"wrote {out / (spec.name + '.md')} and .csv")
         if spec.name in ("baseline", "refinement"):
             for v, exps in per_table[spec.name].items():
@@ -141,8 +133,6 @@ def run(args: argparse.Namespace) -> int:
 def _write_learning(runner, store, needed, per_table, specs, out, profile, data_desc, code, seeds) -> None:
     """results/learning.md and .csv (every distinct run: untrained and trained recall on each set it
     is evaluated on) and figures/training_curves.png (each run's training and validation loss)."""
-    import csv
-    import io
     import json
 
     from ..io import atomic_write_text
@@ -176,14 +166,26 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
     caption = (f"*Profile `{profile}`, data: {data_desc}, {len(seeds)} seed{'s' if len(seeds) != 1 else ''}, "
                f"code {code}; every distinct run of the tables {', '.join(s.name for s in specs)}.*")
     atomic_write_text(out / "learning.md", render_learning(rows, caption))
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=LEARNING_COLUMNS + ["data", "code_version"], lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({**r, "data": data_desc, "code_version": code})
-    atomic_write_text(out / "learning.csv", buf.getvalue())
+    _write_csv(out / "learning.csv", rows, LEARNING_COLUMNS, {"data": data_desc, "code_version": code})
     print(f"wrote {out / 'learning.md'} and .csv")
     if histories:
         path = out / "figures" / "training_curves.png"
         training_curves_figure(histories, path, f"Training curves, profile {profile}, {data_desc}")
         print(f"wrote {path}")
+
+
+def _write_csv(path, rows, columns, extra: dict) -> None:
+    """``rows`` (dicts with ``columns``) and the ``extra`` columns on every row, written atomically;
+    an empty file when there are no rows."""
+    import csv
+    import io
+
+    from ..io import atomic_write_text
+
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(columns) + list(extra))
+        w.writeheader()
+        for r in rows:
+            w.writerow({**r, **extra})
+    atomic_write_text(path, buf.getvalue())

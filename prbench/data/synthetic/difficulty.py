@@ -139,7 +139,7 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
     """Recall of a hand-crafted descriptor on one set of a benchmark tree (test folders).
 
     ``num_points``: the points per submap the descriptor sees, reduced as a profile with that
-    many points reduces them (:func:`prbench.data.tuples.load_cloud`).
+    many points reduces them (:mod:`prbench.data.subsample`).
 
     ``runs`` default to the card's test runs present in the tree; queries are the submaps inside
     the boxes ``centres`` (``[[northing, easting], ...]``, default the card's; empty: every
@@ -147,13 +147,15 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
     """
     from ...cards import load_card
     from ..layout import POINTS_PER_SUBMAP, card_runs, read_bin, run_folders
-    from ..tuples import load_cloud
-
-    def points(path: Path) -> np.ndarray:
-        if num_points >= POINTS_PER_SUBMAP:
-            return read_bin(path)
-        return load_cloud(path, num_points).astype(np.float64)
+    from ..subsample import subset_indices
     from .sets import SETS
+
+    def clouds(paths: list[Path]) -> list[np.ndarray]:
+        """The points a profile with ``num_points`` feeds (the kept indices looked up once per run)."""
+        if num_points >= POINTS_PER_SUBMAP:
+            return [read_bin(p) for p in paths]
+        keeps = subset_indices(paths, num_points, progress=False)
+        return [read_bin(p)[k] for p, k in zip(paths, keeps)]
 
     spec = SETS[dataset]
     base = Path(root) / spec.folder
@@ -169,7 +171,7 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
         rows = (base / run / spec.test_csv).read_text().splitlines()[1:]
         stamps = [r.split(",")[0] for r in rows]
         xy = np.array([[float(v) for v in r.split(",")[1:]] for r in rows]).reshape(-1, 2)
-        desc = np.array([fn(points(base / run / spec.test_folder / f"{t}.bin")) for t in stamps])
+        desc = np.array([fn(pts) for pts in clouds([base / run / spec.test_folder / f"{t}.bin" for t in stamps])])
         if centres:
             c = np.asarray(centres, dtype=float)
             inside = ((np.abs(xy[:, None, 0] - c[None, :, 0]) < half_width)
