@@ -46,6 +46,14 @@ def test_reference_round_trip_and_bad_files(tmp_path):
     (tmp_path / "bad.csv").write_text("cell,foo\nx,1\n")
     with pytest.raises(PrbenchError, match="no column recall_at_1pct"):
         read_reference(tmp_path / "bad.csv")
+    # a reference from before the fit metric still reads: its cells have no fit to compare
+    (tmp_path / "old.csv").write_text("cell,recall_at_1pct,recall_at_1\nsoe/synth-oxford,12.35,10.00\n")
+    old = read_reference(tmp_path / "old.csv")["soe/synth-oxford"]
+    assert old.recall_at_1 == 10.0 and old.fit_recall_at_1 is None
+    (outcome,) = compare({"soe/synth-oxford": old}, {"soe/synth-oxford": Cell(
+        "soe/synth-oxford", "method", "soe", "synth-oxford", "baseline", "regress", 0, "built-in", 12.35, 10.0,
+        fit_recall_at_1=3.0)}, {}, 10.0)
+    assert outcome.status == "ok" and set(outcome.diffs) == {"recall_at_1pct", "recall_at_1"}
     (tmp_path / "nan.csv").write_text("cell,recall_at_1pct,recall_at_1\nx,high,1\n")
     with pytest.raises(PrbenchError, match="line 2"):
         read_reference(tmp_path / "nan.csv")
