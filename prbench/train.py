@@ -673,6 +673,19 @@ class _Engine:
         return build_loss(section["name"], **{k: v for k, v in params.items() if k in accepted})
 
     # -- setup --------------------------------------------------------------------------------
+    def release_model(self) -> None:
+        """Drop the DDP wrapper before the process group goes. The wrapper's reducer holds a
+        reference to the group; freed last, the group's destructor runs inside the reducer's
+        deallocation, which keeps the GIL while it joins gloo's worker threads, and a worker still
+        freeing a finished allreduce's tensors needs the GIL: a deadlock (about one run in two of
+        ``tests/test_train_engine.py::test_two_process_gloo_ddp_via_torchrun`` hung at exit).
+        Freed first, the group survives it, and ``destroy_process_group`` then frees the group."""
+        import gc
+
+        if getattr(self, "model", None) is not None and self.model is not getattr(self, "raw_model", None):
+            self.model = getattr(self, "raw_model", None)
+            gc.collect()
+
     def setup(self) -> None:
         r = self.recipe
         _seed_everything(self.seed)
@@ -1148,4 +1161,5 @@ def train(card: Card, training_set, data_root: str | os.PathLike, out_dir: str |
     finally:
         if log_file is not None:
             log_file.close()
+        engine.release_model()
         engine.dist.close()
