@@ -4,7 +4,6 @@ PCAN, LPD-Net and MinkLoc3D authors for the Business District set reproduces the
 
 from __future__ import annotations
 
-import os
 import pickle
 import subprocess
 import sys
@@ -13,26 +12,13 @@ from pathlib import Path
 import pytest
 
 from prbench.evaluate import average_recall
-
-CHECKOUT = Path(__file__).resolve().parents[1]
-
-
-def released_dir() -> Path | None:
-    candidates = []
-    if os.environ.get("PRBENCH_SHARED"):
-        candidates.append(Path(os.environ["PRBENCH_SHARED"]) / "data" / "released-descriptors")
-    candidates.append(CHECKOUT.parent / "shared" / "data" / "released-descriptors")
-    for c in candidates:
-        if (c / "business_evaluation_query.pickle").is_file():
-            return c
-    return None
+from shared_data import missing_reason, shared_data
 
 
-FOLDER = released_dir()
-needs_folder = pytest.mark.skipif(
-    FOLDER is None,
-    reason="released descriptors not found (looked in $PRBENCH_SHARED/data/released-descriptors and "
-           "<checkout>/../shared/data/released-descriptors); this golden test needs that folder")
+
+FOLDER = shared_data("released-descriptors", "business_evaluation_query.pickle")
+needs_folder = pytest.mark.skipif(FOLDER is None, reason=missing_reason("released-descriptors",
+                                                                       "released descriptors"))
 
 # model: (AR@1%, AR@1) from the README's table
 TABLE = {
