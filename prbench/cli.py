@@ -32,6 +32,8 @@ COMMANDS: dict[str, str] = {
     "runs": "runs",
     "tables": "tables",
     "regress": "regress",
+    "import": "import_weights",
+    "export": "export_weights",
 }
 
 log = logging.getLogger("prbench")

@@ -173,8 +173,15 @@ _CONTEXT_SOURCE = {"out_dim": "local_dim / output_dim", "channels": "local_dim",
                    "in_dim": "local_dim and clusters"}
 
 
-def build_model(method: Any, profile: str | None = "paper", **overrides: Any) -> PlaceRecognitionNet:
+def build_model(method: Any = None, profile: str | None = "paper", *, weights: Any = None,
+                **overrides: Any) -> PlaceRecognitionNet:
     """A :class:`PlaceRecognitionNet` for ``method`` (a name/alias, a Card, or a resolved card dict).
+
+    ``weights``: a prbench weights file (``prbench import`` of the authors' TensorFlow checkpoint,
+    ``prbench export`` of a run) or a loaded :class:`prbench.weights.Weights`: the network is
+    built with the widths the file records (its tensor shapes) over ``profile``'s card (points,
+    sampling), and the weights are loaded into it strictly, in eval mode. ``method`` may then be
+    left out (the file names it); a method of another network is refused.
 
     ``profile`` (``paper``, ``cpu``, ``smoke``, from ``methods/_profiles.yaml``) applies to names
     only. ``overrides`` are dotted keys of the card's ``model:`` section, as keyword arguments:
@@ -183,6 +190,10 @@ def build_model(method: Any, profile: str | None = "paper", **overrides: Any) ->
     ignored, and an unknown key or a value of the wrong type is a
     :class:`~prbench.errors.CardError` naming the valid keys.
     """
+    if weights is not None:
+        return _build_with_weights(method, profile, weights, overrides)
+    if method is None:
+        raise PrbenchError("build_model: name a method (or pass weights=, whose file names one)")
     card = resolve_card(method, profile, **overrides)
     where = f"method card {card.get('name', '(a dict)')!r}"
     model_cfg = card["model"]
@@ -206,6 +217,35 @@ def build_model(method: Any, profile: str | None = "paper", **overrides: Any) ->
                                       "out_dim": output_dim, "clusters": clusters,
                                       "gating": gating}, where)
     return PlaceRecognitionNet(backbone, aggregator, head, attention, card=card)
+
+
+def _build_with_weights(method: Any, profile: str | None, weights: Any, overrides: Mapping[str, Any]):
+    from .weights import Weights, load_into, read_weights, width_overrides
+
+    w = weights if isinstance(weights, Weights) else read_weights(weights)
+    if method is None:
+        method = w.method
+    card = resolve_card(method, profile)
+    name = card.get("name")
+    if isinstance(method, str) and name != w.method:
+        from .weights import network_structure
+
+        mine, theirs = network_structure(card), network_structure(resolve_card(w.method, profile))
+        if mine != theirs:
+            raise PrbenchError(f"weights {w.path} are for {w.method}, whose network differs from {name}'s "
+                               f"({theirs} against {mine})", hint=f"build_model({w.method!r}, weights=...)")
+    clash = {k.removeprefix("model."): v for k, v in overrides.items()
+             if v is not None and k.removeprefix("model.") in w.widths and v != w.widths[k.removeprefix("model.")]}
+    if clash:
+        fixed = ", ".join(f"{k}={w.widths[k]}" for k in sorted(clash))
+        raise PrbenchError(f"build_model: {', '.join(sorted(clash))} are fixed by the weights {w.path} ({fixed})",
+                           hint="leave them out: the weights' shapes decide them")
+    merged = {**width_overrides(w.widths), **{k if k.startswith("model.") else f"model.{k}": v
+                                              for k, v in overrides.items()}}
+    model = build_model(card, None, **merged)
+    load_into(model, w, where=f"{name} ({profile or 'as written'})")
+    model.weights_provenance = w.provenance()
+    return model.eval()
 
 
 #: the block keys of the common model, which a card with its own ``model.class`` leaves unset

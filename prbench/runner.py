@@ -21,7 +21,7 @@ import numpy as np
 from .cards import Card, load_card
 from .errors import PrbenchError
 from .io import atomic_save
-from .store import STATUS_TRAINED, Run, RunStore, environment, run_identity
+from .store import STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, run_identity, weights_identity
 
 log = logging.getLogger("prbench.run")
 
@@ -48,18 +48,27 @@ class Experiment:
     profile: str
     overrides: tuple[str, ...] = ()
     seed: int = 0
+    weights: str | None = None        # a weights file to evaluate (no training), its SHA-256 and widths
+    weights_sha256: str = ""
+    widths: tuple[str, ...] = ()
 
     def card(self) -> Card:
-        return load_card("methods", self.method, profile=self.profile, overrides=list(self.overrides))
+        return load_card("methods", self.method, profile=self.profile,
+                         overrides=[*self.overrides, *self.widths])
 
     def describe(self) -> str:
         extra = f" [{', '.join(self.overrides)}]" if self.overrides else ""
+        if self.weights:
+            return f"{self.method}{extra} weights {self.weights_sha256[:12]} {self.protocol}/{self.profile}"
         return f"{self.method}{extra} {self.protocol}/{self.profile} seed {self.seed}"
 
 
 def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str] = (), *,
-               loss: str | None = None, seed: int = 0) -> Experiment:
-    """An experiment with every name resolved and the card checked (a typo fails here)."""
+               loss: str | None = None, seed: int = 0, weights: str | None = None) -> Experiment:
+    """An experiment with every name resolved and the card checked (a typo fails here).
+
+    ``weights``: a prbench weights file to evaluate instead of training (its widths apply to the
+    card; the seed and the loss then play no part)."""
     from .data.sources import protocol as get_protocol
     from .registry import LOSSES, METHODS
 
@@ -68,11 +77,29 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     ovs = list(overrides)
     if loss is not None:
         ovs.append(f"loss.name={LOSSES.canonical(loss)}")
-    exp = Experiment(method, proto, profile, tuple(ovs), int(seed))
+    extra: dict = {}
+    if weights is not None:
+        extra = _weights_fields(method, weights, profile)
+        seed = 0
+    exp = Experiment(method, proto, profile, tuple(ovs), int(seed), **extra)
     card = exp.card()  # unknown keys, wrong types, unknown profile: fail now
     LOSSES.canonical(card.get("loss.name"))
     _check_model(card)
     return exp
+
+
+def _weights_fields(method: str, path: str, profile: str) -> dict:
+    """The Experiment fields of a weights file: its absolute path, SHA-256 and widths, after
+    checking that it is of ``method``'s network and fits it at ``profile``."""
+    import json
+
+    from .models import build_model
+    from .weights import read_weights
+
+    w = read_weights(path)
+    build_model(method, profile, weights=w)       # refuses another network or shapes that do not fit
+    return {"weights": str(Path(path).resolve()), "weights_sha256": w.sha256,
+            "widths": tuple(f"model.{k}={json.dumps(v)}" for k, v in w.widths.items())}
 
 
 def _check_model(card: Card) -> None:
@@ -141,6 +168,9 @@ class Runner:
     # -- planning -----------------------------------------------------------------------------
     def identity(self, exp: Experiment, card: Card | None = None) -> dict:
         card = card or exp.card()
+        if exp.weights:
+            return weights_identity(card.data, protocol=exp.protocol, profile=exp.profile,
+                                    weights_sha256=exp.weights_sha256)
         ts = self.training_set(exp.protocol)
         return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=ts.data_hash,
                             seed=exp.seed)
@@ -151,6 +181,8 @@ class Runner:
         card = exp.card()
         ident = self.identity(exp, card)
         run = self.store.find(run_id_of(ident), exp.protocol)
+        if exp.weights:
+            return Planned(exp, card, ident, run, "reuse" if run is not None and run.ready else "evaluate", None)
         if run is not None and run.trained:
             state = "reuse"
         elif run is not None and any(run.checkpoint_dir.glob("step-*.ckpt")):
@@ -183,6 +215,11 @@ class Runner:
 
     # -- training -----------------------------------------------------------------------------
     def open(self, exp: Experiment, card: Card, ident: dict) -> Run:
+        if exp.weights:
+            return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=None,
+                                   overrides=list(exp.overrides), card=card.data, data=self.source.describe(),
+                                   data_root=str(self.source.root), synthetic=self.source.synthetic,
+                                   environment=environment(str(self.device)))
         ts = self.training_set(exp.protocol)
         return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=exp.seed,
                                overrides=list(exp.overrides), card=card.data, data_hash=ts.data_hash,
@@ -203,6 +240,8 @@ class Runner:
         run = self.store.load(run.path)  # another process may have finished it meanwhile
         run.sweep_temporaries()
         self.last_result = None
+        if exp.weights:
+            return self._take_weights(exp, run)
         if run.trained and max_steps is None:
             log.info("reusing %s (%s)", exp.describe(), run.path)
             return run
@@ -227,11 +266,39 @@ class Runner:
         self.last_result = result
         return run
 
+    def _take_weights(self, exp: Experiment, run: Run) -> Run:
+        """A weights run: the file copied into the run folder (the run stands on its own), its
+        provenance in the manifest; nothing is trained."""
+        import shutil
+
+        from .io import atomic_open
+        from .weights import file_sha256, read_weights
+
+        if run.ready and run.weights_path.is_file():
+            return run
+        if file_sha256(exp.weights) != exp.weights_sha256:
+            raise PrbenchError(f"weights file {exp.weights} changed since this command read it",
+                               hint="run the command again")
+        with open(exp.weights, "rb") as src, atomic_open(run.weights_path, "wb") as dst:
+            shutil.copyfileobj(src, dst, 1 << 22)
+        w = read_weights(run.weights_path)
+        run.write_manifest(status=STATUS_WEIGHTS, checkpoint=run.weights_path.name,
+                           weights={**w.provenance(), "file": str(exp.weights),
+                                    "describe": w.describe_source(), "widths": w.widths})
+        log.info("evaluating given weights %s (%s) in %s", exp.weights, w.describe_source(), run.path)
+        return run
+
     # -- evaluation ---------------------------------------------------------------------------
     def _model(self, run: Run, card: Card):
         cached = getattr(self, "_model_cache", None)
         if cached is not None and cached[0] == run.path:
             return cached[1]
+        if run.given_weights:
+            from .models import build_model
+
+            model = build_model(card.data, None, weights=run.weights_path)
+            self._model_cache = (run.path, model)
+            return model
         from .train import load_checkpoint
 
         model, _ = load_checkpoint(run.checkpoint_dir, card)
@@ -262,7 +329,7 @@ class Runner:
         if stored is not None and stored.get("evaluation_hash") == es.data_hash \
                 and stored.get("checkpoint") == run.manifest.get("checkpoint"):
             return stored
-        if not run.trained:
+        if not run.ready:
             raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
         card = exp.card()
         metrics, desc, lens = self._measure(self._model(run, card), card, es)

@@ -43,10 +43,12 @@ log = logging.getLogger("prbench.store")
 #: the parts of the package whose source decides a trained result; a change there is a new code
 #: version (and so new run ids), a change elsewhere (CLI, tables, docs) is not
 RESULT_CODE = ("nn", "models.py", "losses.py", "mining.py", "train.py", "embed.py", "evaluate.py",
-               "data/tuples.py", "data/subsample.py", "data/queries.py", "data/layout.py")
+               "data/tuples.py", "data/subsample.py", "data/queries.py", "data/layout.py", "weights.py")
 
 STATUS_TRAINING = "training"
 STATUS_TRAINED = "trained"
+#: a run that evaluates given weights (prbench run --weights): never trained
+STATUS_WEIGHTS = "weights"
 
 
 @functools.lru_cache(maxsize=1)
@@ -95,6 +97,19 @@ def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_ha
     }
 
 
+def weights_identity(card_data: dict, *, protocol: str, profile: str | None, weights_sha256: str,
+                     code: str | None = None) -> dict:
+    """What determines the result of evaluating given weights: the weights (their file's SHA-256),
+    the model they are built into, the profile and the code; no training data, loss or seed."""
+    return {
+        "weights": weights_sha256,
+        "model": card_data.get("model"),
+        "protocol": protocol,
+        "profile": profile,
+        "code_version": code or code_version(),
+    }
+
+
 def run_id_of(identity: dict) -> str:
     return stable_hash(identity, length=12)
 
@@ -129,6 +144,20 @@ class Run:
     @property
     def trained(self) -> bool:
         return self.status == STATUS_TRAINED
+
+    @property
+    def given_weights(self) -> bool:
+        """A run of given weights (``prbench run --weights``), never trained."""
+        return self.status == STATUS_WEIGHTS
+
+    @property
+    def ready(self) -> bool:
+        """Trained, or holding given weights: it can be evaluated."""
+        return self.status in (STATUS_TRAINED, STATUS_WEIGHTS)
+
+    @property
+    def weights_path(self) -> Path:
+        return self.path / "weights.safetensors"
 
     @property
     def checkpoint_dir(self) -> Path:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
@@ -251,15 +252,46 @@ def caption_for(spec: TableSpec, *, profile: str, data: str, seeds: Iterable[int
 # -- from specs to runs ---------------------------------------------------------------------------
 
 def experiments(spec: TableSpec, profile: str, seeds: Sequence[int],
-                overrides: Sequence[str] = ()) -> dict[Variant, list]:
+                overrides: Sequence[str] = (), weights: dict | None = None) -> dict[Variant, list]:
     """The experiments (one per seed) behind each measured variant of a table; ``overrides``
-    (``--set``) apply to every cell after the variant's own."""
+    (``--set``) apply to every cell after the variant's own. ``weights``: {(method, protocol or
+    None): weights file}: a variant that is the method as published (no overrides of its own) is
+    then evaluated with those weights instead of trained (one experiment, no seeds)."""
+    from .registry import METHODS
     from .runner import experiment
 
     out: dict[Variant, list] = {}
     for v in spec.measured_variants():
-        out[v] = [experiment(v.method, spec.protocol, profile, [*v.overrides, *overrides], seed=s) for s in seeds]
+        given = weights_for(weights, METHODS.canonical(v.method), spec.protocol) if not v.overrides else None
+        if given is not None:
+            out[v] = [experiment(v.method, spec.protocol, profile, list(overrides), weights=given)]
+        else:
+            out[v] = [experiment(v.method, spec.protocol, profile, [*v.overrides, *overrides], seed=s)
+                      for s in seeds]
     return out
+
+
+def weights_for(weights: dict | None, method: str, protocol: str) -> str | None:
+    """The weights file ``--weights`` gives ``method`` under ``protocol`` (``METHOD@PROTOCOL`` over
+    ``METHOD``), or None."""
+    if not weights:
+        return None
+    return weights.get((method, protocol), weights.get((method, None)))
+
+
+def weights_notes(variant_experiments: dict[Variant, list]) -> list[str]:
+    """One line per cell row that given weights fill: variant, file, where the weights came from."""
+    from .weights import read_weights
+
+    notes, seen = [], {}
+    for v, exps in variant_experiments.items():
+        for e in exps:
+            if e.weights:
+                if e.weights not in seen:
+                    seen[e.weights] = read_weights(e.weights).describe_source()
+                notes.append(f"{v.key}: given weights {Path(e.weights).name} ({seen[e.weights]}, "
+                             f"sha256 {e.weights_sha256[:12]}), evaluated, not trained")
+    return notes
 
 
 def measured_lookup(variant_experiments: dict[Variant, list], metrics: dict, dataset_map: dict[str, str]) -> Lookup:

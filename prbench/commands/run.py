@@ -16,6 +16,8 @@ examples:
   prbench run --methods soe,pcan --datasets oxford,bd --synthetic --profile smoke
   prbench run --methods soe,pcan --datasets oxford,bd --data-root /data/benchmark_datasets
   prbench run --methods pn_vlad --loss hphn_quadruplet --seeds 3 --synthetic --dry-run
+  prbench run --methods soe,pcan --weights soe=soe.safetensors --weights pcan=pcan.safetensors \
+      --datasets oxford,bd --data-root /data/benchmark_datasets --profile paper
 """
 
 log = logging.getLogger("prbench.run")
@@ -72,6 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a card key for every method, e.g. --set loss.margin=0.6")
     p.add_argument("--seeds", type=int, default=1, metavar="N", help="train N seeds (0..N-1) per method")
+    p.add_argument("--weights", action="append", default=[], metavar="METHOD=FILE",
+                   help="evaluate METHOD with the weights in FILE (prbench import / prbench export) "
+                        "instead of training it; repeat for several methods")
     p.add_argument("--dry-run", action="store_true", help="print the plan (train, resume, reuse) and stop")
     add_data_arguments(p)
 
@@ -107,6 +112,40 @@ def open_store(args: argparse.Namespace):
     return store
 
 
+def parse_weights(items, methods=None, *, protocols: bool = False) -> dict:
+    """``--weights METHOD=FILE`` (``METHOD@PROTOCOL=FILE`` where ``protocols``) -> {method or
+    (method, protocol): FILE}, every name resolved and every file checked to exist."""
+    from pathlib import Path
+
+    from ..data.sources import protocol as get_protocol
+    from ..errors import PrbenchError, UnknownNameError
+    from ..registry import METHODS
+
+    out: dict = {}
+    for item in items:
+        name, sep, path = str(item).partition("=")
+        if not sep or not name or not path:
+            form = "METHOD[@PROTOCOL]=FILE" if protocols else "METHOD=FILE"
+            raise PrbenchError(f"--weights {item!r} is not {form}", hint="for example --weights soe=soe.safetensors")
+        name, at, proto = name.partition("@")
+        if at and not protocols:
+            raise PrbenchError(f"--weights {item!r}: prbench run takes the protocol from --protocol",
+                               hint=f"--weights {name}={path}")
+        method = METHODS.canonical(name)
+        if methods is not None and method not in methods:
+            raise UnknownNameError("method", name, methods, where="in --weights (not among --methods)",
+                                   hint="name the method in --methods too")
+        key = (method, get_protocol(proto)["name"] if at else None) if protocols else method
+        if key in out:
+            raise PrbenchError(f"--weights names {name}{at}{proto} twice ({out[key]} and {path})")
+        if not Path(path).is_file():
+            raise PrbenchError(f"--weights {item}: {path} does not exist",
+                               hint="make it with prbench import CHECKPOINT --method "
+                                    f"{method} --out {path}")
+        out[key] = path
+    return out
+
+
 def format_plan(planned) -> str:
     from tabulate import tabulate
 
@@ -131,8 +170,11 @@ def run(args: argparse.Namespace) -> int:
         raise PrbenchError(f"--seeds must be at least 1, got {args.seeds}")
     wanted = DATASETS.resolve_list(args.datasets) if args.datasets else list(proto["evaluate"])
     profile = resolve_profile(args.profile, args.device)
+    given = parse_weights(args.weights, methods)
     exps = [experiment(m, proto["name"], profile, args.overrides, loss=args.loss, seed=s)
-            for m in methods for s in range(args.seeds)]
+            for m in methods if m not in given for s in range(args.seeds)]
+    exps += [experiment(m, proto["name"], profile, args.overrides, weights=given[m]) for m in methods if m in given]
+    exps.sort(key=lambda e: methods.index(e.method))
     store = open_store(args)
     apply_threads(args.threads)
 
@@ -146,9 +188,14 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     rows: dict[str, Row] = {}
+    given_notes: list[str] = []
     for e in exps:
-        _, metrics = runner.run(e, datasets)
-        row = rows.setdefault(e.method, Row(e.method))
+        run_, metrics = runner.run(e, datasets)
+        if e.weights:
+            given_notes.append(f"{e.method}: weights {e.weights} ({run_.manifest.get('weights', {}).get('describe')}), "
+                               f"not trained here; run {run_.run_id}")
+        label = f"{e.method} (weights {e.weights_sha256[:8]})" if e.weights else e.method
+        row = rows.setdefault(label, Row(label))
         for d in datasets:
             m = metrics[d]
             row.per_dataset.setdefault(d, []).append((m["recall_at_1pct"], m["recall_at_1"]))
@@ -157,5 +204,7 @@ def run(args: argparse.Namespace) -> int:
           f"{args.seeds} seed{'s' if args.seeds > 1 else ''}" + (f", --set {' '.join(args.overrides)}" if args.overrides else "")
           + (f", loss {args.loss}" if args.loss else ""))
     print(summary_table(list(rows.values()), datasets))
+    for line in given_notes:
+        print(line)
     print(f"\n{time.perf_counter() - t0:.1f} s; runs in {store.root}")
     return 0

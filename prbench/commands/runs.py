@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 
 HELP = "list the stored runs (status, metrics, size) and remove stale ones"
-DESCRIPTION = """List the runs under results/runs/: method, protocol, profile, seed, status, the
-AR@1% of each evaluated set, size, and whether the run is stale (trained by another code version:
-prbench run will not reuse it).
+DESCRIPTION = """List the runs under results/runs/: method, protocol, profile, seed, status, where
+the weights come from (trained here, or given to prbench run --weights: the TensorFlow checkpoint
+or run they were imported from), the AR@1% of each evaluated set, size, and whether the run is
+stale (made by another code version: prbench run will not reuse it).
 
 examples:
   prbench runs
@@ -61,10 +62,17 @@ def run(args: argparse.Namespace) -> int:
             m = r.metrics(d)
             if m:
                 metrics.append(f"{d} {m.get('recall_at_1pct', float('nan')):.1f}")
-        rows.append([r.run_id, r.method, r.protocol, r.manifest.get("profile", "?"), r.manifest.get("seed", "?"),
-                     r.status + (" (stale)" if stale(r) else ""), ", ".join(metrics) or "–", _size(r.size_bytes())])
+        if r.given_weights:
+            w = r.manifest.get("weights") or {}
+            origin = f"given: {w.get('describe', '?')}"
+        else:
+            origin = f"trained here, {r.manifest['steps']} steps" if r.manifest.get("steps") else "trained here"
+        seed = r.manifest.get("seed", "?")
+        rows.append([r.run_id, r.method, r.protocol, r.manifest.get("profile", "?"), "–" if seed is None else seed,
+                     r.status + (" (stale)" if stale(r) else ""), origin, ", ".join(metrics) or "–",
+                     _size(r.size_bytes())])
     if rows:
-        print(tabulate(rows, headers=["run", "method", "protocol", "profile", "seed", "status",
+        print(tabulate(rows, headers=["run", "method", "protocol", "profile", "seed", "status", "weights",
                                       "AR@1% per set", "size"]))
     else:
         print(f"no runs in {store.root}")
@@ -76,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if stale(r):
                 doomed.append(r)
-            elif not r.trained:
+            elif not r.ready:
                 try:  # an unfinished run that another process is training is not removed
                     with store.lock(r, wait=False):
                         pass

@@ -6,7 +6,9 @@ import argparse
 import logging
 import time
 
-from .run import add_data_arguments, apply_threads, open_store, resolve_data, resolve_profile
+from pathlib import Path
+
+from .run import add_data_arguments, apply_threads, open_store, parse_weights, resolve_data, resolve_profile
 
 HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
 DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinement, ablation, loss,
@@ -19,6 +21,8 @@ examples:
   prbench tables --synthetic --profile smoke
   prbench tables --tables baseline,ablation --synthetic --profile cpu
   prbench tables --data-root /data/benchmark_datasets --profile paper --seeds 3
+  prbench tables --tables baseline --profile paper --data-root /data/benchmark_datasets \
+      --weights soe=soe.safetensors --weights pn_vlad=pn_vlad.safetensors --stored-only
 """
 
 log = logging.getLogger("prbench.tables")
@@ -31,9 +35,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a card key in every cell, after the table's own settings "
                         "(e.g. --set train.epochs=1); the captions say so")
+    p.add_argument("--weights", action="append", default=[], metavar="METHOD[@PROTOCOL]=FILE",
+                   help="fill the cells of METHOD as published (Table 1/2 rows) with the weights in FILE "
+                        "(prbench import of the authors' checkpoint) instead of training it; @baseline or "
+                        "@refine for one protocol only; the captions name the source")
     p.add_argument("--dry-run", action="store_true", help="print the runs to train, resume or reuse, then stop")
     p.add_argument("--stored-only", action="store_true",
-                   help="train nothing: render what the store has, missing cells as '–'")
+                   help="train nothing: render what the store has (and cells of given --weights), missing cells as '–'")
     add_data_arguments(p)
 
 
@@ -44,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from ..registry import TABLES
     from ..runner import Runner
     from ..store import code_version, run_id_of
-    from ..tables import caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure, render
+    from ..tables import (caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure,
+                          render, weights_notes)
     from .run import format_plan
 
     names = TABLES.resolve_list(args.tables) if args.tables else TABLES.names()
@@ -53,7 +62,17 @@ def run(args: argparse.Namespace) -> int:
     profile = resolve_profile(args.profile, args.device)
     seeds = list(range(args.seeds))
     specs = [load_spec(n) for n in names]
-    per_table = {s.name: experiments(s, profile, seeds, args.overrides) for s in specs}   # every card checked here
+    given = parse_weights(args.weights, protocols=True)
+    per_table = {s.name: experiments(s, profile, seeds, args.overrides, given)      # every card checked here
+                 for s in specs}
+    used = {(e.method, e.weights) for t in per_table.values() for exps in t.values() for e in exps if e.weights}
+    for (method, proto), path in given.items():
+        if not any(m == method and w == str(Path(path).resolve()) for m, w in used):
+            raise PrbenchError(f"--weights {method}{'@' + proto if proto else ''}={path}: no cell of the tables "
+                               f"{', '.join(names)} is {method} as published"
+                               + (f" under the {proto} protocol" if proto else ""),
+                               hint="the weights fill the rows of the published methods (Table 1 baseline, "
+                                    "Table 2 refinement); prbench list tables")
     store = open_store(args)
     apply_threads(args.threads)
     source = resolve_data(args, profile)
@@ -83,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     metrics: dict = {}
     for plan, datasets in needed.values():
         exp = plan.experiment
-        if args.stored_only and plan.state != "reuse":
+        if args.stored_only and plan.state not in ("reuse", "evaluate"):   # given weights train nothing
             for d in datasets:
                 metrics[(exp, d)] = f"not trained yet: {exp.describe()} (run without --stored-only)"
             continue
@@ -108,10 +127,15 @@ def run(args: argparse.Namespace) -> int:
     for spec in specs:
         dmap = dict(zip(spec.datasets, dataset_names(spec.datasets, synthetic=source.synthetic)))
         cells = collect(spec, measured_lookup(per_table[spec.name], metrics, dmap))
-        md, rows = render(spec, cells, caption_for(spec, profile=profile, data=data_desc, seeds=seeds, code=code))
+        caption = caption_for(spec, profile=profile, data=data_desc, seeds=seeds, code=code)
+        notes = weights_notes(per_table[spec.name])
+        if notes:
+            caption += "\n\n" + "\n".join(f"*Given weights: {n}.*" for n in notes)
+        md, rows = render(spec, cells, caption)
         atomic_write_text(out / f"{spec.name}.md", md)
         _write_csv(out / f"{spec.name}.csv", rows, list(rows[0]) if rows else [],
-                   {"profile": profile, "data": data_desc, "code_version": code})
+                   {"profile": profile, "data": data_desc, "code_version": code,
+                    **({"given_weights": "; ".join(notes)} if notes else {})})
         print(f"wrote {out / (spec.name + '.md')} and .csv")
         if spec.name in ("baseline", "refinement"):
             for v, exps in per_table[spec.name].items():
