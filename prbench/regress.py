@@ -10,7 +10,7 @@ A *cell* is a set of numbers that must not drop:
   PointNet++) does not move when their loss is broken, their fit does (tests/test_regress.py).
   The runs go through the run store, so a second check reuses them;
 * ``released/<model>/business``: the evaluator on the descriptors released by the PointNetVLAD,
-  PCAN, LPD-Net and MinkLoc3D authors (``shared/data/released-descriptors``), when that folder is
+  PCAN, LPD-Net and MinkLoc3D authors (``tests/data/released-descriptors`` of a checkout), when that folder is
   present; these pin the evaluator to outside numbers.
 
 The reference is a CSV (``results/reference/<profile>.csv``). :func:`compare` classifies each
@@ -180,20 +180,24 @@ def format_outcomes(outcomes: Sequence[Outcome], tolerance: float) -> str:
 
 
 def released_dir(explicit: str | os.PathLike | None = None) -> Path | None:
-    """The folder of released descriptors: ``explicit``, ``$PRBENCH_SHARED/data/released-descriptors``
-    or ``<checkout>/../shared/data/released-descriptors``; None when none holds them."""
+    """The folder of released descriptors: ``explicit``, the checkout's own copy
+    (``tests/data/released-descriptors``), ``$PRBENCH_SHARED/data/released-descriptors`` or
+    ``<checkout>/../shared/data/released-descriptors``; None when none holds them (an installed
+    wheel carries no test data)."""
     from .paths import checkout_root
 
     if explicit is not None:
         p = Path(explicit)
         if not (p / "business_evaluation_query.pickle").is_file():
             raise PrbenchError(f"{p} holds no business_evaluation_query.pickle",
-                               hint="point --released at shared/data/released-descriptors")
+                               hint="point --released at tests/data/released-descriptors of a prbench checkout")
         return p
     candidates = []
+    root = checkout_root()
+    if root is not None:
+        candidates.append(root / "tests" / "data" / "released-descriptors")
     if os.environ.get("PRBENCH_SHARED"):
         candidates.append(Path(os.environ["PRBENCH_SHARED"]) / "data" / "released-descriptors")
-    root = checkout_root()
     if root is not None:
         candidates.append(root.parent / "shared" / "data" / "released-descriptors")
     return next((c for c in candidates if (c / "business_evaluation_query.pickle").is_file()), None)

@@ -1,9 +1,10 @@
 """Golden numbers from outside: the evaluator on the descriptors released by the PointNetVLAD,
-PCAN, LPD-Net and MinkLoc3D authors for the Business District set reproduces the table of
-``shared/data/released-descriptors/README.md`` to 0.01."""
+PCAN, LPD-Net and MinkLoc3D authors for the Business District set (shipped in
+``tests/data/released-descriptors/``) reproduces the table of its README to 0.01."""
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 import subprocess
 import sys
@@ -12,13 +13,10 @@ from pathlib import Path
 import pytest
 
 from prbench.evaluate import average_recall
-from shared_data import missing_reason, shared_data
 
-
-
-FOLDER = shared_data("released-descriptors", "business_evaluation_query.pickle")
-needs_folder = pytest.mark.skipif(FOLDER is None, reason=missing_reason("released-descriptors",
-                                                                       "released descriptors"))
+FOLDER = Path(__file__).resolve().parent / "data" / "released-descriptors"
+needs_folder = pytest.mark.skipif(not (FOLDER / "business_evaluation_query.pickle").is_file(),
+                                  reason=f"{FOLDER} is missing (it is part of the repository: restore it with git)")
 
 # model: (AR@1%, AR@1) from the README's table
 TABLE = {
@@ -45,6 +43,14 @@ def test_released_descriptors_reproduce_the_table(model):
     assert len(r.pairs) == 20 and not r.excluded_pairs
     assert round(r.recall_at_1pct, 2) == pytest.approx(one, abs=1e-9)
     assert round(r.recall_at_1, 2) == pytest.approx(top1, abs=1e-9)
+
+
+@needs_folder
+def test_the_shipped_files_are_the_published_ones():
+    sums = [line.split() for line in (FOLDER / "SHA256SUMS").read_text().splitlines() if line.strip()]
+    assert len(sums) == 10
+    for digest, name in sums:
+        assert hashlib.sha256((FOLDER / name).read_bytes()).hexdigest() == digest, name
 
 
 @needs_folder

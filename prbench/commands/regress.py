@@ -15,7 +15,7 @@ every registered method (built-in and plugin) trained at the profile (default `r
 tree, 192 training steps) with seed 0 on the synthetic benchmark's baseline protocol, measured by
 AR@1% and AR@1 on synth-oxford and by "fit AR@1", the recall of the places it was trained on (the
 metric a broken training moves for every method), plus the evaluator on the descriptors released
-by the PointNetVLAD, PCAN, LPD-Net and MinkLoc3D authors (when shared/data/released-descriptors is
+by the PointNetVLAD, PCAN, LPD-Net and MinkLoc3D authors (when tests/data/released-descriptors is
 present). Exit 1 when a metric drops by more than the tolerance or a reference cell is not
 measured; a cell that improves is reported, not failed. --update rewrites the reference and says
 what changed.
@@ -43,8 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a card key for every method (e.g. to check that a broken one is caught)")
     p.add_argument("--released", default=None, metavar="DIR",
-                   help="released descriptors folder (default: $PRBENCH_SHARED/data/released-descriptors "
-                        "or ../shared/data/released-descriptors beside the checkout)")
+                   help="released descriptors folder (default: tests/data/released-descriptors of the "
+                        "checkout, else $PRBENCH_SHARED/data/released-descriptors)")
     add_data_arguments(p)
 
 
@@ -74,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     reference = read_reference(ref_path) if (ref_path.is_file() or not args.update) else {}
     released = released_dir(args.released)
     # one thread unless told: a different intra-op split changes the float reductions and so the
-    # training trajectory (measured: pn_vlad at smoke, 36.46 with 2 busy threads, 40.03 with one)
+    # training trajectory (measured: pn_vlad at smoke, 36.46 with 2 busy threads, 40.03 with one);
+    # the reference was made on one, whatever the profile
     apply_threads(args.threads if args.threads is not None or os.environ.get("PRBENCH_THREADS") else 1)
     if not args.synthetic and args.data_root is None:
         args.synthetic = True          # the method cells run on the synthetic stand-in unless told
