@@ -63,8 +63,12 @@ def _check_shapes(q: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor, other: 
 
 
 def _number(loss: str, key: str, value: Any) -> float:
+    """A margin: a number, at least 0 (a negative margin asks for negatives nearer than positives)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise PrbenchError(f"loss {loss!r}: {key} must be a number, got {value!r}",
+                           hint=f"for example --set loss.{key}=0.5")
+    if not float(value) >= 0:
+        raise PrbenchError(f"loss {loss!r}: {key} must be at least 0, got {value!r}",
                            hint=f"for example --set loss.{key}=0.5")
     return float(value)
 

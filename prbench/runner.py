@@ -21,7 +21,8 @@ import numpy as np
 from .cards import Card, load_card
 from .errors import PrbenchError
 from .io import atomic_save
-from .store import STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, run_identity, weights_identity
+from .store import (STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, execution, run_identity,
+                    weights_identity)
 
 log = logging.getLogger("prbench.run")
 
@@ -84,6 +85,10 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     exp = Experiment(method, proto, profile, tuple(ovs), int(seed), **extra)
     card = exp.card()  # unknown keys, wrong types, unknown profile: fail now
     LOSSES.canonical(card.get("loss.name"))
+    if weights is None:
+        from .train import check_card
+
+        check_card(card)   # every recipe, loss and miner value in range, before data or a run folder
     _check_model(card)
     return exp
 
@@ -173,7 +178,7 @@ class Runner:
                                     weights_sha256=exp.weights_sha256)
         ts = self.training_set(exp.protocol)
         return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=ts.data_hash,
-                            seed=exp.seed)
+                            seed=exp.seed, execution=execution(self.device))
 
     def plan(self, exp: Experiment) -> Planned:
         from .store import run_id_of
@@ -247,10 +252,14 @@ class Runner:
             return run
         log.info("training %s -> %s", exp.describe(), run.path)
         t0 = time.perf_counter()
-        result = train(card, self.training_set(exp.protocol), self.source.root, run.path,
-                       validation_set=self.validation_set(exp.protocol), device=self.device,
-                       seed=exp.seed, resume=resume, progress=self.progress,
-                       checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
+        try:
+            result = train(card, self.training_set(exp.protocol), self.source.root, run.path,
+                           validation_set=self.validation_set(exp.protocol), device=self.device,
+                           seed=exp.seed, resume=resume, progress=self.progress,
+                           checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
+        except BaseException:
+            self._discard_unstarted(run)
+            raise
         wall = time.perf_counter() - t0
         if result.complete:
             clouds = sum(h.get("clouds", 0) for h in result.history)
@@ -265,6 +274,17 @@ class Runner:
         self._model_cache = (run.path, result.model)
         self.last_result = result
         return run
+
+    def _discard_unstarted(self, run: Run) -> None:
+        """A run whose training failed before its first checkpoint holds nothing to resume: its
+        folder goes (the caller holds the run's lock), so that runs lists no run that never was."""
+        if run.ready or any(run.checkpoint_dir.glob("step-*.ckpt")):
+            return
+        log.info("removing %s: its training stopped before the first checkpoint", run.path)
+        try:
+            self.store.remove(run)
+        except OSError as e:           # never hide the error that brought us here
+            log.warning("could not remove %s: %s", run.path, e)
 
     def _take_weights(self, exp: Experiment, run: Run) -> Run:
         """A weights run: the file copied into the run folder (the run stands on its own), its

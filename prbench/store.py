@@ -81,11 +81,31 @@ def environment(device: str | None = None) -> dict:
     return env
 
 
+def execution(device: str | None = None) -> dict:
+    """How a training run computes, as far as it changes the numbers: the device kind, on a CPU
+    the intra-op thread count (the reduction order of every summed kernel follows it: the same
+    seed on 1 and 2 threads gives another trajectory, ``tests/test_store.py``), on CUDA the GPU
+    model, and the torch version. Part of the run identity, so a run made another way is never
+    reused as the one asked for."""
+    import torch
+
+    from .embed import resolve_device
+
+    dev = resolve_device(device)
+    out: dict = {"device": dev.type, "torch": torch.__version__.split("+")[0]}
+    if dev.type == "cpu":
+        out["threads"] = torch.get_num_threads()
+    elif dev.type == "cuda":
+        out["gpu"] = torch.cuda.get_device_name(dev)
+    return out
+
+
 def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_hash: str, seed: int,
-                 code: str | None = None) -> dict:
+                 code: str | None = None, execution: dict | None = None) -> dict:
     """What determines a trained result; its hash is the run id. The card's name, aliases and
-    title are not part of it: two cards that resolve to the same configuration share a run."""
-    return {
+    title are not part of it: two cards that resolve to the same configuration share a run.
+    ``execution``: :func:`execution` of the process that trains it."""
+    ident = {
         "model": card_data.get("model"),
         "loss": card_data.get("loss"),
         "train": card_data.get("train"),
@@ -95,6 +115,9 @@ def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_ha
         "seed": int(seed),
         "code_version": code or code_version(),
     }
+    if execution is not None:
+        ident["execution"] = dict(execution)
+    return ident
 
 
 def weights_identity(card_data: dict, *, protocol: str, profile: str | None, weights_sha256: str,
@@ -306,6 +329,18 @@ class RunStore:
             yield
         finally:
             os.close(fd)
+
+    def set_aside(self, run: Run) -> Run:
+        """Move a run out of the way of a fresh one with the same identity (``prbench run
+        --retrain``): renamed ``<run-id>~<k>`` beside it, kept and listed, never reused."""
+        k = 1
+        while (run.path.parent / f"{run.run_id}~{k}").exists():
+            k += 1
+        target = run.path.parent / f"{run.run_id}~{k}"
+        run.path.rename(target)
+        moved = self.load(target)
+        moved.write_manifest(set_aside=_now())
+        return moved
 
     def remove(self, run: Run) -> None:
         shutil.rmtree(run.path)

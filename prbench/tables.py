@@ -329,7 +329,8 @@ def recall_curves_figure(curves: list[dict], path, title: str) -> None:
     df = pd.DataFrame(rows)
     sns.set_theme(style="whitegrid", context="paper")
     g = sns.relplot(data=df, x="N", y="recall", hue="method", col="dataset", kind="line", marker="o",
-                    markersize=3, errorbar="sd", height=2.8, aspect=1.0, facet_kws={"sharey": False})
+                    markersize=3, errorbar="sd", height=2.8, aspect=1.0, facet_kws={"sharey": True})
+    g.set(ylim=(0, 100))           # one scale for every panel: datasets compare at a glance
     g.set_axis_labels("N (top-N retrieved)", "average recall @N (%)")
     g.set_titles("{col_name}")
     g.figure.suptitle(title, y=1.04, fontsize=9)

@@ -149,7 +149,8 @@ class Recipe:
     def from_card(cls, card: Card) -> "Recipe":
         where = f"method card {card.name!r} ({card.path})"
 
-        def get(key: str, kind: type | tuple, default: Any = ..., low: float | None = None) -> Any:
+        def get(key: str, kind: type | tuple, default: Any = ..., low: float | None = None,
+                above: float | None = None, high: float | None = None) -> Any:
             v = card.get(key, default)
             if v is ...:
                 raise CardError(f"{where} has no {key}", hint="add it to the card or to methods/_base.yaml")
@@ -159,6 +160,10 @@ class Recipe:
                 raise CardError(f"{where}: {key} must be {names}, got {v!r}")
             if low is not None and v < low:
                 raise CardError(f"{where}: {key} must be at least {low}, got {v!r}")
+            if above is not None and not v > above:
+                raise CardError(f"{where}: {key} must be greater than {above}, got {v!r}")
+            if high is not None and v > high:
+                raise CardError(f"{where}: {key} must be at most {high}, got {v!r}")
             return v
 
         num = (int, float)
@@ -176,16 +181,16 @@ class Recipe:
             queries_per_batch=get("train.queries_per_batch", int, low=1),
             positives=get("train.positives", int, low=1),
             negatives=get("train.negatives", int, low=1),
-            epochs=get("train.epochs", int, low=0),
+            epochs=get("train.epochs", int, low=1),
             optimizer=optimizer,
-            lr=float(get("train.lr", num, low=0)),
+            lr=float(get("train.lr", num, above=0)),
             lr_every=get("train.lr_decay.every", int, low=1),
-            lr_factor=float(get("train.lr_decay.factor", num, low=0)),
+            lr_factor=float(get("train.lr_decay.factor", num, above=0)),
             lr_floor=float(get("train.lr_decay.floor", num, low=0)),
-            bn_init=float(get("train.bn_decay.init", num)),
-            bn_rate=float(get("train.bn_decay.rate", num)),
+            bn_init=float(get("train.bn_decay.init", num, low=0, high=1)),
+            bn_rate=float(get("train.bn_decay.rate", num, above=0)),
             bn_step=get("train.bn_decay.step", int, low=1),
-            bn_clip=float(get("train.bn_decay.clip", num)),
+            bn_clip=float(get("train.bn_decay.clip", num, low=0, high=1)),
             rotation=bool(get("train.rotation", bool, False)),
             mining=dict(mining),
             accumulate=get("train.accumulate", int, 1, low=1),
@@ -200,6 +205,36 @@ class Recipe:
         if r.accumulate > clouds:
             raise CardError(f"{where}: train.accumulate ({r.accumulate}) exceeds the clouds per step ({clouds})")
         return r
+
+
+def card_loss(card: Card) -> Callable:
+    """The loss of a card's ``loss:`` section (its parameters checked; the ones this loss does
+    not use, e.g. HPHN's second margin, are left out)."""
+    section = card.get("loss")
+    if isinstance(section, str):
+        return build_loss(section)
+    if not isinstance(section, dict) or "name" not in section:
+        raise CardError(f"method card {card.name!r} ({card.path}) has no loss.name")
+    params = {k: v for k, v in section.items() if k != "name"}
+    accepted = loss_parameters(section["name"])
+    unused = sorted(set(params) - set(accepted))
+    if unused:
+        log.debug("loss %s does not use %s", section["name"], ", ".join(unused))
+    return build_loss(section["name"], **{k: v for k, v in params.items() if k in accepted})
+
+
+def check_card(card: Card) -> Recipe:
+    """Every value of a card's training recipe, loss and miner checked, without data or a model:
+    what ``prbench run``/``train``/``tables`` call before any work starts."""
+    recipe = Recipe.from_card(card)
+    card_loss(card)
+    mining = dict(recipe.mining)
+    name = mining.pop("name")
+    if isinstance(name, str):
+        accepted = miner_parameters(name)
+        mining = {k: v for k, v in mining.items() if k in accepted}
+    build_miner(name, **mining)
+    return recipe
 
 
 def _optional_fraction(v: Any, where: str) -> float | None:
@@ -658,19 +693,7 @@ class _Engine:
                                f"({self.recipe.queries_per_batch} per rank x {self.dist.world} ranks)")
 
     def _loss(self, loss: Any) -> Callable:
-        if loss is not None:
-            return build_loss(loss)
-        section = self.card.get("loss")
-        if isinstance(section, str):
-            return build_loss(section)
-        if not isinstance(section, dict) or "name" not in section:
-            raise CardError(f"method card {self.card.name!r} ({self.card.path}) has no loss.name")
-        params = {k: v for k, v in section.items() if k != "name"}
-        accepted = loss_parameters(section["name"])
-        unused = sorted(set(params) - set(accepted))
-        if unused:
-            log.debug("loss %s does not use %s", section["name"], ", ".join(unused))
-        return build_loss(section["name"], **{k: v for k, v in params.items() if k in accepted})
+        return build_loss(loss) if loss is not None else card_loss(self.card)
 
     # -- setup --------------------------------------------------------------------------------
     def release_model(self) -> None:
@@ -1015,7 +1038,7 @@ class _Engine:
             signum = signals.received or signal.SIGTERM
             if self.rank0:
                 log.warning("interrupted: checkpoint %s saved at epoch %d, iteration %d, step %d; "
-                            "run again with --resume to continue", path, self.epoch, self.iteration, self.step)
+                            "the same command continues from it", path, self.epoch, self.iteration, self.step)
             raise TrainingInterrupted(int(signum), path)
         if flags[0] > 0:
             self.checkpoint()

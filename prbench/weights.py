@@ -304,7 +304,7 @@ def export_run(run, out: str | os.PathLike) -> Weights:
         return read_weights(out)
     if not run.trained:
         raise WeightsError(f"run {run.run_id} is {run.status}, not trained: there are no final weights to export",
-                           hint="finish it first (the prbench run command that started it resumes it)")
+                           hint="finish it first: prbench runs shows the command that continues it")
     from .train import load_checkpoint
 
     model, payload = load_checkpoint(run.path)

@@ -70,11 +70,20 @@ def _rows_tables(entries):
     return ["name", "aliases", "title", "from"], rows
 
 
+def _summary(doc: str | None) -> str:
+    """A docstring's first paragraph on one line (not its first line: that may stop mid-sentence)."""
+    lines = []
+    for line in (doc or "").strip().splitlines():
+        if not line.strip():
+            break
+        lines.append(line.strip())
+    return " ".join(lines)
+
+
 def _rows_code(entries):
     rows = []
     for e in entries:
-        doc = (getattr(e.obj, "__doc__", None) or "").strip().splitlines()
-        rows.append([e.name, ", ".join(e.aliases) or "-", doc[0] if doc else "", e.source])
+        rows.append([e.name, ", ".join(e.aliases) or "-", _summary(getattr(e.obj, "__doc__", None)), e.source])
     return ["name", "aliases", "summary", "from"], rows
 
 

@@ -36,12 +36,20 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
                         "$PRBENCH_RESULTS)")
     g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
     g.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="torch CPU threads (default: $PRBENCH_THREADS, else torch's choice, one per core); "
-                        "on a machine whose cores are busy with other work, 1 is often several times faster")
+                   help="torch CPU threads (default: $PRBENCH_THREADS, else 1 for the reduced profiles "
+                        "smoke, regress and cpu, whose small ops a second thread only slows down, and "
+                        "torch's choice, one per core, for paper); part of a CPU run's identity")
 
 
-def apply_threads(threads: int | None) -> None:
-    """``--threads`` (or ``PRBENCH_THREADS``) for torch's intra-op pool."""
+#: profiles whose networks are small enough that one intra-op thread is the fastest default on a CPU
+#: (results/performance.md, "Threads": a second thread costs more than it gives on an idle machine,
+#: and several times more on a busy one)
+ONE_THREAD_PROFILES = ("smoke", "regress", "cpu")
+
+
+def apply_threads(threads: int | None, profile: str | None = None, device: str | None = "auto") -> int:
+    """``--threads`` (or ``PRBENCH_THREADS``) for torch's intra-op pool; without either, one thread
+    for a reduced profile on the CPU. Returns the thread count now in force."""
     import os
 
     from ..errors import PrbenchError
@@ -54,13 +62,19 @@ def apply_threads(threads: int | None) -> None:
         except ValueError:
             raise PrbenchError(f"PRBENCH_THREADS={os.environ['PRBENCH_THREADS']!r} is not a whole number",
                                hint="set it to the number of CPU threads torch may use, e.g. 1") from None
-    if threads is None:
-        return
-    if threads < 1:
-        raise PrbenchError(f"{where} must be at least 1, got {threads}")
     import torch
 
+    if threads is None:
+        from ..embed import resolve_device
+
+        if profile not in ONE_THREAD_PROFILES or resolve_device(device).type != "cpu":
+            return torch.get_num_threads()
+        threads = 1
+        log.info("one CPU thread (the default of the %s profile; --threads N to choose)", profile)
+    if threads < 1:
+        raise PrbenchError(f"{where} must be at least 1, got {threads}")
     torch.set_num_threads(threads)
+    return threads
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -77,13 +91,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", action="append", default=[], metavar="METHOD=FILE",
                    help="evaluate METHOD with the weights in FILE (prbench import / prbench export) "
                         "instead of training it; repeat for several methods")
+    p.add_argument("--retrain", action="store_true",
+                   help="train afresh even where a stored run matches: the stored one is set aside "
+                        "(renamed <run-id>~1, kept, listed by prbench runs) and a new one trained")
     p.add_argument("--dry-run", action="store_true", help="print the plan (train, resume, reuse) and stop")
     add_data_arguments(p)
 
 
 def resolve_profile(profile: str | None, device: str) -> str:
+    """The profile, and the device checked with it: both before any data is made or read."""
+    from ..embed import resolve_device
     from ..errors import UnknownNameError
     from ..runner import PROFILES, default_profile
+
+    resolve_device(device)          # --device cuda without CUDA fails here, not after the plan
 
     if profile is None:
         profile, why = default_profile(device)
@@ -146,6 +167,28 @@ def parse_weights(items, methods=None, *, protocols: bool = False) -> dict:
     return out
 
 
+def _set_aside(runner, store, planned, *, dry_run: bool):
+    """--retrain: the stored run of a planned experiment moved aside, the experiment planned anew."""
+    from dataclasses import replace
+
+    from ..errors import PrbenchError
+
+    run_ = planned.run
+    if run_ is None or planned.experiment.weights:
+        return planned
+    if dry_run:
+        return replace(planned, state=f"train (sets {run_.run_id} aside)", run=None)
+    try:
+        with store.lock(run_, wait=False):
+            moved = store.set_aside(run_)
+    except PrbenchError:
+        raise PrbenchError(f"run {run_.run_id} ({planned.experiment.describe()}) is being trained by another "
+                           f"prbench process; --retrain cannot set it aside now",
+                           hint="wait for it to finish, then run the command again") from None
+    log.warning("--retrain: %s set aside as %s", run_.run_id, moved.path)
+    return runner.plan(planned.experiment)
+
+
 def format_plan(planned) -> str:
     from tabulate import tabulate
 
@@ -176,12 +219,14 @@ def run(args: argparse.Namespace) -> int:
     exps += [experiment(m, proto["name"], profile, args.overrides, weights=given[m]) for m in methods if m in given]
     exps.sort(key=lambda e: methods.index(e.method))
     store = open_store(args)
-    apply_threads(args.threads)
+    apply_threads(args.threads, profile, args.device)
 
     source = resolve_data(args, profile)
     datasets = dataset_names(wanted, synthetic=source.synthetic)
     runner = Runner(source, store, device=args.device, progress=not args.quiet)
     planned = [runner.plan(e) for e in exps]
+    if args.retrain:
+        planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
     print(format_plan(planned))
     if args.dry_run:
         return 0

@@ -15,6 +15,7 @@ examples:
   prbench runs --prune            # show what --prune would remove (stale and unfinished runs)
   prbench runs --prune --yes      # remove them
   prbench runs --remove 3f2a9c1d0b4e --yes
+  prbench runs --show 3f2a9c1d0b4e    # identity, epochs, recall; <run>/training_curves.png
 """
 
 
@@ -25,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="remove stale runs (another code version) and runs that are not trained and not in use")
     p.add_argument("--remove", nargs="+", default=[], metavar="RUN_ID", help="remove these runs")
     p.add_argument("--yes", action="store_true", help="really remove (without it, only say what would go)")
+    p.add_argument("--show", default=None, metavar="RUN_ID",
+                   help="one run in full: how it was made, its epochs, its recall per set; writes its "
+                        "training curves to <run>/training_curves.png")
 
 
 def _size(n: int) -> str:
@@ -33,6 +37,80 @@ def _size(n: int) -> str:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
     return f"{n:.1f} GB"
+
+
+def _made_on(r) -> str:
+    """What the run identity records of how it computed: ``cpu x1 thread, torch 2.13.0``."""
+    ex = (r.manifest.get("identity") or {}).get("execution")
+    if not ex:
+        env = r.manifest.get("environment") or {}
+        return f"{env.get('device', '?')}, torch {env.get('torch', '?')} (not in its identity: older run)"
+    where = ex.get("device", "?")
+    if "threads" in ex:
+        where += f" x{ex['threads']} thread{'s' if ex['threads'] != 1 else ''}"
+    if ex.get("gpu"):
+        where += f" ({ex['gpu']})"
+    return f"{where}, torch {ex.get('torch', '?')}"
+
+
+def _show(r) -> int:
+    """``runs --show``: the manifest's facts, the per-epoch history, the metrics, the curves figure."""
+    import json
+
+    from tabulate import tabulate
+
+    m = r.manifest
+    ident = m.get("identity") or {}
+    facts = [("run", f"{r.run_id} ({r.path})"), ("method", r.method), ("protocol", r.protocol),
+             ("profile", m.get("profile")), ("seed", m.get("seed")), ("status", r.status),
+             ("made on", _made_on(r)), ("code", ident.get("code_version")),
+             ("overrides", " ".join(m.get("overrides") or []) or "–"), ("data", m.get("data")),
+             ("steps", m.get("steps")), ("train seconds", m.get("train_seconds"))]
+    if r.given_weights:
+        facts.append(("weights", (m.get("weights") or {}).get("describe")))
+    print(tabulate([[k, "–" if v is None else v] for k, v in facts], tablefmt="plain"))
+    hist_path = r.path / "history.json"
+    history = json.loads(hist_path.read_text()) if hist_path.is_file() else {}
+    epochs = history.get("epochs") or []
+    if epochs:
+        print()
+        print(tabulate([[e.get("epoch"), e.get("steps"), e.get("train_loss"), e.get("validation_loss"),
+                         e.get("seconds")] for e in epochs],
+                       headers=["epoch", "steps", "train loss", "validation loss", "seconds"], floatfmt=".4f"))
+    metrics = [(d, r.metrics(d)) for d in r.evaluated()]
+    if metrics:
+        print()
+        print(tabulate([[d, f"{x['recall_at_1pct']:.2f}", f"{x['recall_at_1']:.2f}",
+                         f"{x.get('chance_recall_at_1', float('nan')):.2f}"] for d, x in metrics if x],
+                       headers=["set", "AR@1%", "AR@1", "AR@1 by chance"]))
+    if history:
+        from ..tables import training_curves_figure
+
+        out = r.path / "training_curves.png"
+        training_curves_figure([(f"{r.method} [{r.run_id[:6]}]", history)], out,
+                               f"{r.method}, {r.protocol}/{m.get('profile')}, seed {m.get('seed')}")
+        if out.is_file():
+            print(f"\ntraining curves: {out}")
+    return 0
+
+
+def resume_command(r, results: str | None) -> str:
+    """The ``prbench train`` command that continues an interrupted run (the run store, its card,
+    profile, seed and data)."""
+    import shlex
+
+    m = r.manifest
+    parts = ["prbench", "train", "--method", r.method, "--protocol", r.protocol,
+             "--profile", str(m.get("profile", "cpu")), "--seed", str(m.get("seed", 0))]
+    for o in m.get("overrides") or []:
+        parts += ["--set", o]
+    if m.get("synthetic"):
+        parts.append("--synthetic")
+    if m.get("data_root"):
+        parts += ["--data-root", str(m["data_root"])]
+    if results:
+        parts += ["--results", results]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,10 +130,22 @@ def run(args: argparse.Namespace) -> int:
         if rid not in by_id:
             raise UnknownNameError("run id", rid, by_id, hint="prbench runs lists the stored runs")
 
+    if args.show:
+        if args.show not in by_id:
+            raise UnknownNameError("run id", args.show, by_id, hint="prbench runs lists the stored runs")
+        return _show(by_id[args.show])
+
     def stale(r) -> bool:
         return r.manifest.get("identity", {}).get("code_version") not in (None, current)
 
-    rows = []
+    def in_use(r) -> bool:
+        try:
+            with store.lock(r, wait=False):
+                return False
+        except PrbenchError:
+            return True
+
+    rows, stopped = [], []
     for r in runs:
         metrics = []
         for d in r.evaluated():
@@ -68,14 +158,26 @@ def run(args: argparse.Namespace) -> int:
         else:
             origin = f"trained here, {r.manifest['steps']} steps" if r.manifest.get("steps") else "trained here"
         seed = r.manifest.get("seed", "?")
+        status = r.status
+        if r.manifest.get("set_aside"):
+            status += " (set aside by --retrain)"
+        elif not r.ready:
+            status = "training now" if in_use(r) else "interrupted"
+            if status == "interrupted":
+                stopped.append(r)
         rows.append([r.run_id, r.method, r.protocol, r.manifest.get("profile", "?"), "–" if seed is None else seed,
-                     r.status + (" (stale)" if stale(r) else ""), origin, ", ".join(metrics) or "–",
+                     status + (" (stale)" if stale(r) else ""), origin, _made_on(r), ", ".join(metrics) or "–",
                      _size(r.size_bytes())])
     if rows:
         print(tabulate(rows, headers=["run", "method", "protocol", "profile", "seed", "status", "weights",
-                                      "AR@1% per set", "size"]))
+                                      "made on", "AR@1% per set", "size"]))
     else:
         print(f"no runs in {store.root}")
+    for r in stopped:
+        if not stale(r):
+            print(f"\n{r.run_id} was interrupted; continue it with\n  {resume_command(r, args.results)}\n"
+                  f"or remove it with\n  prbench runs --remove {r.run_id} --yes"
+                  + (f" --results {args.results}" if args.results else ""))
 
     doomed = [by_id[rid] for rid in args.remove]
     if args.prune:

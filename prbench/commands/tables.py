@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
                                hint="the weights fill the rows of the published methods (Table 1 baseline, "
                                     "Table 2 refinement); prbench list tables")
     store = open_store(args)
-    apply_threads(args.threads)
+    apply_threads(args.threads, profile, args.device)
     source = resolve_data(args, profile)
     runner = Runner(source, store, device=args.device, progress=not args.quiet)
 
@@ -91,7 +91,14 @@ def run(args: argparse.Namespace) -> int:
                     needed.setdefault(run_of[e], (plan, set()))
                 needed[run_of[e]][1].update(stored.values())
     plans = [p for p, _ in needed.values()]
-    print(format_plan(plans))
+    if args.stored_only:              # say what this command will do, not what a full one would
+        from dataclasses import replace
+
+        shown = [p if p.state in ("reuse", "evaluate") else replace(p, state="skip (--stored-only)", estimate_s=None)
+                 for p in plans]
+    else:
+        shown = plans
+    print(format_plan(shown))
     print(f"{len(plans)} distinct runs for {len(specs)} table{'s' if len(specs) != 1 else ''}")
     if args.dry_run:
         return 0

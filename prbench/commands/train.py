@@ -37,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the benchmark_datasets folder (default: $PRBENCH_DATA_ROOT or the data home)")
     p.add_argument("--size", default="cpu", help="synthetic benchmark size: smoke, cpu or full (with --synthetic)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the run store)")
+    p.add_argument("--results", default=None, metavar="DIR",
+                   help="results folder of the run store (default: results/ of the checkout, or $PRBENCH_RESULTS)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         # every rank would take the run's lock in turn while rank 0 waits for the others to join
         raise PrbenchError("prbench train under torchrun needs --out DIR (the run store's lock admits one process)",
                            hint="torchrun --nproc_per_node N -m prbench.cli train ... --out DIR")
-    apply_threads(args.threads)
+    apply_threads(args.threads, args.profile, args.device)
 
     device = resolve_device(args.device)
     progress = not args.quiet
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         from ..paths import default_results_dir
         from ..store import RunStore
 
-        store = RunStore(default_results_dir())
+        store = RunStore(args.results or default_results_dir())
         store.check_writable()
     runner = Runner(source, store, device=str(device), progress=progress,
                     checkpoint_minutes=args.checkpoint_minutes)
