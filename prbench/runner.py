@@ -180,7 +180,16 @@ class Runner:
         return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=ts.data_hash,
                             seed=exp.seed, execution=execution(self.device))
 
-    def plan(self, exp: Experiment) -> Planned:
+    def plan(self, exp: Experiment, *, time_steps: bool = False) -> Planned:
+        """What running ``exp`` would do, with a training-time estimate: from the store's finished
+        runs of the same method and profile, else (``time_steps``, for ``--dry-run``) from two
+        timed training steps on random clouds (:meth:`timed_estimate`)."""
+        planned = self._plan(exp)
+        if time_steps and planned.estimate_s is None and planned.state in ("train", "resume"):
+            planned.estimate_s = self.timed_estimate(exp, planned.card)
+        return planned
+
+    def _plan(self, exp: Experiment) -> Planned:
         from .store import run_id_of
 
         card = exp.card()
@@ -210,6 +219,34 @@ class Runner:
             return None
         steps = self.steps_of(exp, card)
         return None if steps is None else float(np.median(rates)) * steps
+
+    def timed_estimate(self, exp: Experiment, card: Card, clouds: int = 2) -> float | None:
+        """Seconds to train ``exp``, from the second of two forward + backward passes of its
+        network over ``clouds`` random clouds, scaled to the clouds of one step and the steps of
+        the run (no data read, nothing stored; the optimiser, mining and data loading are left
+        out, so it errs low)."""
+        import torch
+
+        from .embed import resolve_device
+        from .train import Recipe, initial_model
+
+        steps = self.steps_of(exp, card)
+        if not steps:
+            return None
+        recipe = Recipe.from_card(card)
+        dev = resolve_device(self.device)
+        net = initial_model(card, exp.seed).to(dev).train()
+        n = min(clouds, recipe.queries_per_batch * recipe.clouds_per_tuple)
+        x = torch.rand(n, recipe.num_points, 3, generator=torch.Generator().manual_seed(0)).to(dev) * 2 - 1
+        seconds = 0.0
+        for _ in range(2):
+            t0 = time.perf_counter()
+            net(x).sum().backward()
+            if dev.type == "cuda":
+                torch.cuda.synchronize(dev)
+            seconds = time.perf_counter() - t0
+        per_step = seconds * recipe.queries_per_batch * recipe.clouds_per_tuple / n
+        return per_step * steps
 
     def steps_of(self, exp: Experiment, card: Card) -> int | None:
         tr = card.data.get("train", {})

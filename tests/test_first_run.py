@@ -118,3 +118,12 @@ def test_runs_with_different_thread_counts_are_different_runs_and_retrain_sets_o
     assert json.loads((runs[1] / "run.json").read_text())["status"] == "trained"
     rc, text, _ = _cli(["runs", "--results", str(results)], capsys)
     assert "set aside by --retrain" in text
+
+
+def test_dry_run_estimates_a_first_run_from_timed_steps(synthetic_smoke_root, tmp_path, capsys):
+    rc, text, err = _cli(["-q", "run", "--methods", "pn_vlad,soe", "--synthetic", "--data-root", str(synthetic_smoke_root),
+                          "--profile", "smoke", "--results", str(tmp_path / "res"), "--dry-run"], capsys)
+    assert rc == 0, err
+    rows = [ln for ln in text.splitlines() if ln.startswith(("pn_vlad", "soe"))]
+    assert len(rows) == 2 and all(ln.rstrip().endswith((" s", " min")) for ln in rows), text
+    assert not _run_dirs(tmp_path / "res")

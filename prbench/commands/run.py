@@ -190,6 +190,8 @@ def _set_aside(runner, store, planned, *, dry_run: bool):
 
 
 def format_plan(planned) -> str:
+    """The plan table; an estimate is from the store's finished runs, or from timed steps
+    (``--dry-run``) where there are none."""
     from tabulate import tabulate
 
     rows = []
@@ -224,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
     source = resolve_data(args, profile)
     datasets = dataset_names(wanted, synthetic=source.synthetic)
     runner = Runner(source, store, device=args.device, progress=not args.quiet)
-    planned = [runner.plan(e) for e in exps]
+    planned = [runner.plan(e, time_steps=args.dry_run) for e in exps]
     if args.retrain:
         planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
     print(format_plan(planned))

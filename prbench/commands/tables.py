@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         for exps in per_table[spec.name].values():
             for e in exps:
                 if e not in run_of:
-                    plan = runner.plan(e)
+                    plan = runner.plan(e, time_steps=args.dry_run and not args.stored_only)
                     run_of[e] = run_id_of(plan.identity)
                     needed.setdefault(run_of[e], (plan, set()))
                 needed[run_of[e]][1].update(stored.values())
