@@ -35,7 +35,7 @@ train:
   rotation: true          # U(-90°, 90°) about z per cloud (get_rotated_tuple, §6)
   mining: {name: latent_knn, start_epoch: 6, refresh_every: 10000, refresh_offset: 29, sampled: 4000, hard: 5}
   # start_epoch is the 0-based epoch index (TF `epoch > 5`); refresh when i % refresh_every == refresh_offset
-  # engine knobs (added by the training engine, prbench/train.py); these defaults are the official code's:
+  # engine knobs (added by the training engine, prbench/train/); these defaults are the official code's:
   accumulate: 1                   # split each step's clouds into this many chunks (gradient accumulation)
   max_queries_per_epoch: 0        # 0: every training query each epoch; profiles cap it
   validation: {every: 0, batches: 5}   # validation loss every N steps (0: at epoch ends only), on 5 batches (i%200==7: 5 batches)

@@ -40,10 +40,24 @@ from .io import atomic_write_json, stable_hash
 
 log = logging.getLogger("prbench.store")
 
-#: the parts of the package whose source decides a trained result; a change there is a new code
-#: version (and so new run ids), a change elsewhere (CLI, tables, docs) is not
-RESULT_CODE = ("nn", "models.py", "losses.py", "mining.py", "train.py", "embed.py", "evaluate.py",
-               "data/tuples.py", "data/subsample.py", "data/queries.py", "data/layout.py", "weights.py")
+#: the parts of the package whose source does NOT decide a trained result (the CLI, planning,
+#: tables, the store itself, card discovery, the synthetic generator, whose output the data hash
+#: covers, and the TensorFlow import, whose output the weights hash covers); every other module,
+#: including one added or moved later, is part of the code version (and so of the run ids)
+NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
+                   "paths.py", "plugins.py", "registry.py", "cards.py", "errors.py", "io.py", "tfbundle.py",
+                   "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic", "_cards")
+
+
+def result_code_files() -> list[Path]:
+    """The source files the code version hashes: the package minus :data:`NOT_RESULT_CODE`."""
+    pkg = Path(__file__).resolve().parent
+    out = []
+    for f in sorted(pkg.rglob("*.py")):
+        rel = f.relative_to(pkg).as_posix()
+        if not any(rel == x or rel.startswith(x + "/") for x in NOT_RESULT_CODE):
+            out.append(f)
+    return out
 
 STATUS_TRAINING = "training"
 STATUS_TRAINED = "trained"
@@ -57,12 +71,9 @@ def code_version() -> str:
     code a process runs is what it imported, even if the files change under it meanwhile."""
     pkg = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for part in RESULT_CODE:
-        p = pkg / part
-        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.is_file() else [])
-        for f in files:
-            h.update(str(f.relative_to(pkg)).encode())
-            h.update(f.read_bytes())
+    for f in result_code_files():
+        h.update(f.relative_to(pkg).as_posix().encode())
+        h.update(f.read_bytes())
     return f"{__version__}+{h.hexdigest()[:10]}"
 
 

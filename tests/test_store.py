@@ -27,6 +27,23 @@ def test_run_id_depends_on_what_determines_the_result_only():
     assert len(base) == 12
 
 
+def test_the_code_version_covers_every_module_that_decides_a_result():
+    """A module moved or added later is in the hash unless it is excluded by name (the CLI,
+    planning, tables ...): the training package, the blocks and the weights are in it."""
+    from pathlib import Path
+
+    import prbench
+    from prbench.store import result_code_files
+
+    pkg = Path(prbench.__file__).resolve().parent
+    files = {f.relative_to(pkg).as_posix() for f in result_code_files()}
+    assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} <= files
+    assert {"models.py", "losses.py", "evaluate.py", "embed.py", "weights.py", "nn/layers.py",
+            "data/tuples.py", "data/queries.py"} <= files
+    assert not any(f.startswith(("commands/", "data/synthetic/")) for f in files)
+    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py"}
+
+
 def test_code_version_names_the_package_version():
     assert code_version().startswith("0.1.0+") and code_version() == code_version()
 

@@ -21,7 +21,7 @@ from prbench.data.tuples import CloudStore, sample_tuple
 from prbench.embed import embed
 from prbench.evaluate import average_recall
 from prbench.losses import build_loss, loss_parameters
-from prbench.train import _build_model, split_descriptors, train
+from prbench.train import initial_model, split_descriptors, train
 
 METHOD = "pn_vlad"
 
@@ -75,8 +75,7 @@ def test_smoke_training_reduces_the_loss_and_raises_recall(street_world_tree, tm
     # 144; recall 71.9 -> 58.3 after 36, 74.5 after 144)
     root, ts, es = street_world_tree
     card = load_card("methods", METHOD, profile="smoke", overrides=["train.epochs=12"])
-    torch.manual_seed(0)
-    untrained = _build_model(card).eval()  # the engine's initial network for seed 0
+    untrained = initial_model(card, 0)  # the engine's initial network for seed 0
     result = train(card, ts, root, tmp_path, progress=False)
     assert result.complete and result.steps == 144
     before, after = fixed_tuple_loss(untrained, card, ts, root), fixed_tuple_loss(result.model, card, ts, root)
@@ -92,8 +91,7 @@ def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(syntheti
     ts = training_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
     vs = validation_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
     card = load_card("methods", METHOD, profile="smoke")
-    torch.manual_seed(0)
-    untrained = _build_model(card).eval()
+    untrained = initial_model(card, 0)
     result = train(card, ts, root, tmp_path / "run", validation_set=vs, progress=False)
     assert fixed_tuple_loss(result.model, card, ts, root) < fixed_tuple_loss(untrained, card, ts, root)
     assert all(h["validation_loss"] is not None for h in result.history)

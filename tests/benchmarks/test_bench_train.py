@@ -109,12 +109,13 @@ def _methods():
 def test_bench_train_step(benchmark, method, profile):
     """One optimiser step of ``method`` on random clouds of the profile's composition."""
     from prbench.cards import load_card
-    from prbench.train import Recipe, _build_model, train_step
+    from prbench.models import build_model
+    from prbench.train import Recipe, train_step
 
     card = load_card("methods", method, profile=profile)
     r = Recipe.from_card(card)
     torch.manual_seed(0)
-    model = _build_model(card).train()
+    model = build_model(card).train()
     opt = torch.optim.Adam(model.parameters(), lr=r.lr)
     loss = build_loss(card["loss"]["name"])
     clouds = torch.rand(r.queries_per_batch * r.clouds_per_tuple, r.num_points, 3) * 2 - 1

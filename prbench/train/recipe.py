@@ -1,0 +1,182 @@
+"""A method card's training recipe, checked (:class:`Recipe`, :func:`check_card`), and the
+schedules it sets: the learning rate per epoch and the batch-norm decay per step, as the TF code
+computes them (design notes: docs/training.md)."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import torch
+
+from ..cards import Card
+from ..errors import CardError
+from ..io import stable_hash
+from ..losses import build_loss, loss_parameters
+from ..mining import build_miner, miner_parameters
+
+
+log = logging.getLogger("prbench.train")
+
+
+# -- the recipe ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Recipe:
+    """The training section of a resolved method card, checked."""
+
+    queries_per_batch: int
+    positives: int
+    negatives: int
+    epochs: int
+    optimizer: str
+    lr: float
+    lr_every: int
+    lr_factor: float
+    lr_floor: float
+    bn_init: float
+    bn_rate: float
+    bn_step: int
+    bn_clip: float
+    rotation: bool
+    mining: dict
+    accumulate: int = 1
+    max_queries_per_epoch: int = 0
+    validation_every: int = 0
+    validation_batches: int = 5
+    num_points: int = 4096
+    eval_batch_size: int = 16
+    bn_unscheduled: float | None = None
+
+    @property
+    def clouds_per_tuple(self) -> int:
+        return 1 + self.positives + self.negatives + 1
+
+    @classmethod
+    def from_card(cls, card: Card) -> "Recipe":
+        where = f"method card {card.name!r} ({card.path})"
+
+        def get(key: str, kind: type | tuple, default: Any = ..., low: float | None = None,
+                above: float | None = None, high: float | None = None) -> Any:
+            v = card.get(key, default)
+            if v is ...:
+                raise CardError(f"{where} has no {key}", hint="add it to the card or to methods/_base.yaml")
+            kinds = kind if isinstance(kind, tuple) else (kind,)
+            if not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
+                names = " or ".join(k.__name__ for k in kinds)
+                raise CardError(f"{where}: {key} must be {names}, got {v!r}")
+            if low is not None and v < low:
+                raise CardError(f"{where}: {key} must be at least {low}, got {v!r}")
+            if above is not None and not v > above:
+                raise CardError(f"{where}: {key} must be greater than {above}, got {v!r}")
+            if high is not None and v > high:
+                raise CardError(f"{where}: {key} must be at most {high}, got {v!r}")
+            return v
+
+        num = (int, float)
+        other = get("train.other_negative", (int, bool), 1)
+        if int(other) != 1:
+            raise CardError(f"{where}: train.other_negative must be 1 (each tuple has one other "
+                            f"negative n*, as in the official code), got {other!r}")
+        optimizer = str(get("train.optimizer", str, "adam")).lower()
+        if optimizer not in ("adam", "momentum"):
+            raise CardError(f"{where}: train.optimizer must be adam or momentum, got {optimizer!r}")
+        mining = get("train.mining", dict)
+        if "name" not in mining:
+            raise CardError(f"{where}: train.mining has no name", hint="latent_knn or none")
+        r = cls(
+            queries_per_batch=get("train.queries_per_batch", int, low=1),
+            positives=get("train.positives", int, low=1),
+            negatives=get("train.negatives", int, low=1),
+            epochs=get("train.epochs", int, low=1),
+            optimizer=optimizer,
+            lr=float(get("train.lr", num, above=0)),
+            lr_every=get("train.lr_decay.every", int, low=1),
+            lr_factor=float(get("train.lr_decay.factor", num, above=0)),
+            lr_floor=float(get("train.lr_decay.floor", num, low=0)),
+            bn_init=float(get("train.bn_decay.init", num, low=0, high=1)),
+            bn_rate=float(get("train.bn_decay.rate", num, above=0)),
+            bn_step=get("train.bn_decay.step", int, low=1),
+            bn_clip=float(get("train.bn_decay.clip", num, low=0, high=1)),
+            rotation=bool(get("train.rotation", bool, False)),
+            mining=dict(mining),
+            accumulate=get("train.accumulate", int, 1, low=1),
+            max_queries_per_epoch=get("train.max_queries_per_epoch", int, 0, low=0),
+            validation_every=get("train.validation.every", int, 0, low=0),
+            validation_batches=get("train.validation.batches", int, 5, low=0),
+            num_points=get("model.num_points", int, 4096, low=1),
+            eval_batch_size=get("eval.batch_size", int, 16, low=1),
+            bn_unscheduled=_optional_fraction(card.get("train.bn_decay.unscheduled"), where),
+        )
+        clouds = r.queries_per_batch * r.clouds_per_tuple
+        if r.accumulate > clouds:
+            raise CardError(f"{where}: train.accumulate ({r.accumulate}) exceeds the clouds per step ({clouds})")
+        return r
+
+
+def card_loss(card: Card) -> Callable:
+    """The loss of a card's ``loss:`` section (its parameters checked; the ones this loss does
+    not use, e.g. HPHN's second margin, are left out)."""
+    section = card.get("loss")
+    if isinstance(section, str):
+        return build_loss(section)
+    if not isinstance(section, dict) or "name" not in section:
+        raise CardError(f"method card {card.name!r} ({card.path}) has no loss.name")
+    params = {k: v for k, v in section.items() if k != "name"}
+    accepted = loss_parameters(section["name"])
+    unused = sorted(set(params) - set(accepted))
+    if unused:
+        log.debug("loss %s does not use %s", section["name"], ", ".join(unused))
+    return build_loss(section["name"], **{k: v for k, v in params.items() if k in accepted})
+
+
+def check_card(card: Card) -> Recipe:
+    """Every value of a card's training recipe, loss and miner checked, without data or a model:
+    what ``prbench run``/``train``/``tables`` call before any work starts."""
+    recipe = Recipe.from_card(card)
+    card_loss(card)
+    mining = dict(recipe.mining)
+    name = mining.pop("name")
+    if isinstance(name, str):
+        accepted = miner_parameters(name)
+        mining = {k: v for k, v in mining.items() if k in accepted}
+    build_miner(name, **mining)
+    return recipe
+
+
+def _optional_fraction(v: Any, where: str) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) < 1.0:
+        raise CardError(f"{where}: train.bn_decay.unscheduled must be null or a decay in [0, 1), got {v!r}")
+    return float(v)
+
+
+def learning_rate(recipe: Recipe, epoch: int) -> float:
+    """``max(lr · factor^(epoch // every), floor)`` (the TF ``get_learning_rate``)."""
+    return max(recipe.lr * recipe.lr_factor ** (epoch // recipe.lr_every), recipe.lr_floor)
+
+
+def bn_decay(recipe: Recipe, step: int) -> float:
+    """``min(clip, 1 − init · rate^floor(step · B_q / step_size))`` (the TF ``get_bn_decay``)."""
+    exponent = (step * recipe.queries_per_batch) // recipe.bn_step
+    return min(recipe.bn_clip, 1.0 - recipe.bn_init * recipe.bn_rate ** exponent)
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """SHA-256 of a model's parameters and buffers (names, dtypes, shapes and bytes)."""
+    h = hashlib.sha256()
+    for name, t in model.state_dict().items():
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+def model_hash(card_data: dict) -> str:
+    """Hash of the resolved card's model section: what a checkpoint's weights fit."""
+    return stable_hash(card_data.get("model", {}), length=16)
+
+
