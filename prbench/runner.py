@@ -52,6 +52,7 @@ class Experiment:
     weights: str | None = None        # a weights file to evaluate (no training), its SHA-256 and widths
     weights_sha256: str = ""
     widths: tuple[str, ...] = ()
+    weights_source: str = ""          # where the weights came from (Weights.describe_source)
 
     def card(self) -> Card:
         return load_card("methods", self.method, profile=self.profile,
@@ -104,7 +105,8 @@ def _weights_fields(method: str, path: str, profile: str) -> dict:
     w = read_weights(path)
     build_model(method, profile, weights=w)       # refuses another network or shapes that do not fit
     return {"weights": str(Path(path).resolve()), "weights_sha256": w.sha256,
-            "widths": tuple(f"model.{k}={json.dumps(v)}" for k, v in w.widths.items())}
+            "widths": tuple(f"model.{k}={json.dumps(v)}" for k, v in w.widths.items()),
+            "weights_source": w.describe_source()}
 
 
 def _check_model(card: Card) -> None:
@@ -326,19 +328,20 @@ class Runner:
     def _take_weights(self, exp: Experiment, run: Run) -> Run:
         """A weights run: the file copied into the run folder (the run stands on its own), its
         provenance in the manifest; nothing is trained."""
-        import shutil
+        import hashlib
 
         from .io import atomic_open
-        from .weights import file_sha256, read_weights
+        from .weights import parse_weights
 
         if run.ready and run.weights_path.is_file():
             return run
-        if file_sha256(exp.weights) != exp.weights_sha256:
+        data = Path(exp.weights).read_bytes()         # read once: checked, copied and parsed
+        if hashlib.sha256(data).hexdigest() != exp.weights_sha256:
             raise PrbenchError(f"weights file {exp.weights} changed since this command read it",
                                hint="run the command again")
-        with open(exp.weights, "rb") as src, atomic_open(run.weights_path, "wb") as dst:
-            shutil.copyfileobj(src, dst, 1 << 22)
-        w = read_weights(run.weights_path)
+        with atomic_open(run.weights_path, "wb") as dst:
+            dst.write(data)
+        w = parse_weights(data, run.weights_path)
         run.write_manifest(status=STATUS_WEIGHTS, checkpoint=run.weights_path.name,
                            weights={**w.provenance(), "file": str(exp.weights),
                                     "describe": w.describe_source(), "widths": w.widths})

@@ -281,17 +281,9 @@ def weights_for(weights: dict | None, method: str, protocol: str) -> str | None:
 
 def weights_notes(variant_experiments: dict[Variant, list]) -> list[str]:
     """One line per cell row that given weights fill: variant, file, where the weights came from."""
-    from .weights import read_weights
-
-    notes, seen = [], {}
-    for v, exps in variant_experiments.items():
-        for e in exps:
-            if e.weights:
-                if e.weights not in seen:
-                    seen[e.weights] = read_weights(e.weights).describe_source()
-                notes.append(f"{v.key}: given weights {Path(e.weights).name} ({seen[e.weights]}, "
-                             f"sha256 {e.weights_sha256[:12]}), evaluated, not trained")
-    return notes
+    return [f"{v.key}: given weights {Path(e.weights).name} ({e.weights_source}, sha256 "
+            f"{e.weights_sha256[:12]}), evaluated, not trained"
+            for v, exps in variant_experiments.items() for e in exps if e.weights]
 
 
 def measured_lookup(variant_experiments: dict[Variant, list], metrics: dict, dataset_map: dict[str, str]) -> Lookup:

@@ -241,6 +241,7 @@ class ImportReport:
     parameters: int = 0
     files: list[dict] = field(default_factory=list)
     scope: str = ""
+    model: dict = field(default_factory=dict)     # the resolved model section the weights fit
     out: Path | None = None
     sha256: str = ""
 
@@ -352,6 +353,7 @@ def map_checkpoint(tensors: Mapping[str, np.ndarray], method: str, *, where: str
         if k not in state:
             state[k] = torch.zeros(v.shape, dtype=v.dtype)
     report.mapped = len(targets)
+    report.model = model.card["model"]
     report.parameters = sum(p.numel() for p in model.parameters() if p.requires_grad)
     return state, report
 
@@ -359,9 +361,8 @@ def map_checkpoint(tensors: Mapping[str, np.ndarray], method: str, *, where: str
 def import_checkpoint(checkpoint: str | Path, method: str, out: str | Path | None = None) -> ImportReport:
     """Read a TF V2 checkpoint, map it onto ``method``'s network and (with ``out``) write a prbench
     weights file with its provenance. Nothing is written unless every variable maps."""
-    from .models import build_model
     from .tfbundle import TensorBundle
-    from .weights import file_sha256, save_weights, width_overrides
+    from .weights import file_sha256, save_weights
 
     bundle = TensorBundle(checkpoint)
     tensors = bundle.read_all()
@@ -372,13 +373,11 @@ def import_checkpoint(checkpoint: str | Path, method: str, out: str | Path | Non
                     for f in bundle.files()]
     if out is None:
         return report
-    with __import__("torch").device("meta"):
-        model = build_model(report.method, "paper", **width_overrides(report.widths))
     meta = {
         "method": report.method,
         "widths": report.widths,
         "profile": "paper",
-        "model": model.card["model"],
+        "model": report.model,
         "parameters": report.parameters,
         "source": {"kind": "tensorflow", "checkpoint": str(bundle.prefix), "files": report.files,
                    "scope": report.scope,

@@ -118,9 +118,6 @@ def save_weights(path: str | os.PathLike, state_dict: Mapping[str, Any], meta: M
 
 def read_weights(path: str | os.PathLike) -> Weights:
     """A weights file, checked: a safetensors file with prbench's record."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load
-
     path = Path(path)
     hint = "make one with prbench import (a TensorFlow checkpoint) or prbench export (a run)"
     try:
@@ -129,6 +126,15 @@ def read_weights(path: str | os.PathLike) -> Weights:
         raise WeightsError(f"weights file {path} does not exist", hint=hint) from None
     except OSError as e:
         raise WeightsError(f"cannot read weights file {path}: {e.strerror or e}") from None
+    return parse_weights(data, path)
+
+
+def parse_weights(data: bytes, path: Path | None = None) -> Weights:
+    """A weights file's bytes, checked (``path`` names it in errors)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load
+
+    hint = "make one with prbench import (a TensorFlow checkpoint) or prbench export (a run)"
     try:
         tensors = load(data)
         header_len = int.from_bytes(data[:8], "little")

@@ -90,7 +90,8 @@ def test_an_interrupted_run_is_listed_with_the_command_that_continues_it(synthet
     rc, text, _ = _cli(["runs", "--results", str(results)], capsys)
     assert "interrupted" not in text and "trained" in text
     rc, text, _ = _cli(["runs", "--results", str(results), "--show", run_dir.name], capsys)
-    assert rc == 0 and "cpu x1 thread" in text and "train loss" in text and "AR@1" not in text.split("epoch")[0]
+    assert rc == 0 and "cpu x1 thread" in text and "train loss" in text
+    assert "AR@1 by chance" not in text          # prbench train evaluates nothing: no metrics table
     assert (run_dir / "training_curves.png").stat().st_size > 1000
 
 

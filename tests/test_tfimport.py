@@ -317,7 +317,8 @@ def test_a_trained_run_exports_weights_that_rebuild_its_network(synthetic_smoke_
     (trained,) = RunStore(results).runs()
     out = tmp_path / "pn_vlad.safetensors"
     rc, text, err = _cli(["export", trained.run_id, "--results", str(results), "--out", str(out)], capsys)
-    assert rc == 0, err and "wrote" in text
+    assert rc == 0, err
+    assert "wrote" in text and trained.run_id in text
     w = read_weights(out)
     assert w.meta["source"]["run_id"] == trained.run_id and w.meta["profile"] == "smoke"
     original, _ = load_checkpoint(trained.path)
