@@ -18,13 +18,13 @@ callable with the same signature, unregistered. Which tuples a loss sees (hard-n
 
 from __future__ import annotations
 
-import inspect
 from typing import Any, Callable
 
 import torch
 
 from .errors import PrbenchError
 from .registry import LOSSES
+from .specs import keyword_parameters, resolve_call
 
 __all__ = [
     "build_loss", "loss_parameters", "squared_distances", "best_positive_distance",
@@ -182,13 +182,7 @@ class HPHNQuadrupletLoss(_TupleLoss):
 
 def loss_parameters(name: str) -> list[str]:
     """The parameters a registered loss accepts (its constructor's keyword arguments)."""
-    target = LOSSES.get(name)
-    try:
-        sig = inspect.signature(target)
-    except (TypeError, ValueError):
-        return []
-    return [p.name for p in sig.parameters.values()
-            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    return keyword_parameters(LOSSES.get(name)) or []
 
 
 def build_loss(name_or_callable: str | LossFn, **params: Any) -> LossFn:
@@ -208,10 +202,6 @@ def build_loss(name_or_callable: str | LossFn, **params: Any) -> LossFn:
             raise PrbenchError(f"loss parameters {sorted(params)} given with a callable loss "
                                f"{name_or_callable!r}; configure the callable itself instead")
         return name_or_callable
-    canonical = LOSSES.canonical(name_or_callable)
-    accepted = loss_parameters(canonical)
-    unknown = sorted(set(params) - set(accepted))
-    if unknown:
-        raise PrbenchError(f"loss {canonical!r} takes no parameter {', '.join(map(repr, unknown))}; "
-                           f"it takes {', '.join(accepted) or 'none'}")
-    return LOSSES.build(canonical, **params)
+    spec = resolve_call(LOSSES, "loss", {"name": name_or_callable, **params}, explicit=params,
+                        where="build_loss", key="loss", origin="build_loss(..., {param}=...)")
+    return LOSSES.build(spec.name, **spec.kwargs)

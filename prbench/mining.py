@@ -19,7 +19,6 @@ uninterrupted one would.
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import numpy as np
@@ -27,6 +26,7 @@ import numpy as np
 from .data.tuples import negative_count, random_negatives
 from .errors import PrbenchError
 from .registry import MINERS
+from .specs import keyword_parameters, resolve_call
 
 __all__ = ["RandomNegatives", "LatentKNNMiner", "build_miner", "miner_parameters", "hard_negatives"]
 
@@ -142,11 +142,7 @@ MINERS.register("latent_knn", LatentKNNMiner, aliases=["official"])
 
 def miner_parameters(name: str) -> list[str]:
     """The parameters a registered miner takes."""
-    try:
-        sig = inspect.signature(MINERS.get(name))
-    except (TypeError, ValueError):
-        return []
-    return [p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    return keyword_parameters(MINERS.get(name)) or []
 
 
 def build_miner(name_or_obj: Any, **params: Any) -> Any:
@@ -158,10 +154,6 @@ def build_miner(name_or_obj: Any, **params: Any) -> Any:
             if not hasattr(name_or_obj, attr):
                 raise PrbenchError(f"miner {name_or_obj!r} has no {attr}(); see prbench.mining")
         return name_or_obj
-    canonical = MINERS.canonical(name_or_obj)
-    accepted = miner_parameters(canonical)
-    unknown = sorted(set(params) - set(accepted))
-    if unknown:
-        raise PrbenchError(f"miner {canonical!r} takes no parameter {', '.join(map(repr, unknown))}; "
-                           f"it takes {', '.join(accepted) or 'none'}")
-    return MINERS.build(canonical, **params)
+    spec = resolve_call(MINERS, "miner", {"name": name_or_obj, **params}, explicit=params,
+                        where="build_miner", key="train.mining", origin="build_miner(..., {param}=...)")
+    return MINERS.build(spec.name, **spec.kwargs)

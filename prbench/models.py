@@ -28,7 +28,6 @@ torch.Size([2, 256])
 from __future__ import annotations
 
 import copy
-import inspect
 from typing import Any, Mapping
 
 import torch
@@ -39,6 +38,7 @@ from .cards import Card, apply_overrides, load_card
 from .errors import CardError, PrbenchError, UnknownNameError
 from .nn.layers import BatchNorm, l2_normalize
 from .registry import BLOCKS
+from .specs import keyword_parameters
 
 __all__ = ["PlaceRecognitionNet", "build_model", "count_parameters", "resolve_card"]
 
@@ -146,13 +146,8 @@ def _block(role: str, spec: Any, context: dict, where: str) -> nn.Module:
                         f"{{name: netvlad}}, not {spec!r}")
     params = {k: v for k, v in spec.items() if k != "name" and v is not None}
     cls = BLOCKS.get(str(spec["name"]))
-    try:
-        sig = inspect.signature(cls)
-    except (TypeError, ValueError):
-        sig = None
-    if sig is not None and not any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
-        valid = [n for n, p in sig.parameters.items()
-                 if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    valid = keyword_parameters(cls)
+    if valid is not None:
         for k in params:
             if k in context:
                 raise CardError(f"{where}: model.{role}.{k} is set from the card's common keys",
@@ -287,13 +282,8 @@ def _model_class(card: dict, where: str) -> nn.Module:
     cls = import_object(model_cfg.pop("class"), f"{where}: model.class")
     if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
         raise CardError(f"{where}: model.class {card['model']['class']!r} is not a torch.nn.Module subclass")
-    try:
-        sig = inspect.signature(cls)
-    except (TypeError, ValueError):
-        sig = None
-    takes_any = sig is None or any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())
-    valid = [] if sig is None else [n for n, p in sig.parameters.items()
-                                    if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    takes_any = keyword_parameters(cls) is None
+    valid = keyword_parameters(cls, named=True) or []
     # the common keys and the block keys (from the base card) that the class does not take are the
     # common model's business, not an error
     kwargs = {k: v for k, v in model_cfg.items()

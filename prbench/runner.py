@@ -20,6 +20,7 @@ import numpy as np
 
 from .cards import Card, load_card
 from .errors import PrbenchError
+from .specs import CallSpec
 from .io import atomic_save
 from .store import (STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, execution, run_identity,
                     weights_identity)
@@ -53,10 +54,17 @@ class Experiment:
     weights_sha256: str = ""
     widths: tuple[str, ...] = ()
     weights_source: str = ""          # where the weights came from (Weights.describe_source)
+    # resolved once by experiment(): the card (profile, overrides, widths applied) and the loss
+    # it trains with, checked against the loss's signature (not part of equality: derived)
+    resolved: Card | None = field(default=None, compare=False, repr=False)
+    loss: CallSpec | None = field(default=None, compare=False, repr=False)
 
     def card(self) -> Card:
-        return load_card("methods", self.method, profile=self.profile,
-                         overrides=[*self.overrides, *self.widths])
+        """The resolved card (resolved on first use for an Experiment made without experiment())."""
+        if self.resolved is None:
+            object.__setattr__(self, "resolved", load_card("methods", self.method, profile=self.profile,
+                                                           overrides=[*self.overrides, *self.widths]))
+        return self.resolved
 
     def describe(self) -> str:
         extra = f" [{', '.join(self.overrides)}]" if self.overrides else ""
@@ -83,15 +91,14 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     if weights is not None:
         extra = _weights_fields(method, weights, profile)
         seed = 0
-    exp = Experiment(method, proto, profile, tuple(ovs), int(seed), **extra)
-    card = exp.card()  # unknown keys, wrong types, unknown profile: fail now
-    LOSSES.canonical(card.get("loss.name"))
-    if weights is None:
-        from .train import check_card
+    from .train import check_card, loss_spec
 
-        check_card(card)   # every recipe, loss and miner value in range, before data or a run folder
+    card = load_card("methods", method, profile=profile, overrides=[*ovs, *extra.get("widths", ())])
+    spec = loss_spec(card)   # unknown keys, wrong types, unknown profile or loss: fail now
+    if weights is None:
+        check_card(card)     # every recipe, loss and miner value in range, before data or a run folder
     _check_model(card)
-    return exp
+    return Experiment(method, proto, profile, tuple(ovs), int(seed), **extra, resolved=card, loss=spec)
 
 
 def _weights_fields(method: str, path: str, profile: str) -> dict:
@@ -265,8 +272,12 @@ class Runner:
                                    data_root=str(self.source.root), synthetic=self.source.synthetic,
                                    environment=environment(str(self.device)))
         ts = self.training_set(exp.protocol)
+        from .train import loss_spec
+
+        spec = exp.loss if exp.loss is not None else loss_spec(card)
         return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=exp.seed,
-                               overrides=list(exp.overrides), card=card.data, data_hash=ts.data_hash,
+                               overrides=list(exp.overrides), card=card.data, loss=spec.record(),
+                               data_hash=ts.data_hash,
                                data=self.source.describe(), data_root=str(self.source.root),
                                synthetic=self.source.synthetic, environment=environment(str(self.device)))
 
@@ -497,45 +508,3 @@ class Runner:
         with self.store.lock(run):
             run = self._ensure_trained(exp, card, run)
             return run, {d: self._evaluate(run, exp, d) for d in datasets}
-
-
-@dataclass
-class Row:
-    """One method (over seeds) in the printed summary."""
-
-    label: str
-    per_dataset: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # (AR@1%, AR@1)
-
-
-def summary_table(rows: Sequence[Row], datasets: Sequence[str]) -> str:
-    """AR@1% and AR@1 per dataset and their mean; mean ± std over seeds where there are several."""
-    from tabulate import tabulate
-
-    def fmt(vals: list[float]) -> str:
-        if not vals:
-            return "–"
-        if len(vals) == 1:
-            return f"{vals[0]:.2f}"
-        return f"{np.mean(vals):.2f} ± {np.std(vals, ddof=1):.2f}"
-
-    headers = ["method"]
-    for d in datasets:
-        headers += [f"{d} AR@1%", f"{d} AR@1"]
-    headers += ["mean AR@1%", "mean AR@1"]
-    body = []
-    for r in rows:
-        line = [r.label]
-        seeds = max((len(v) for v in r.per_dataset.values()), default=0)
-        for d in datasets:
-            vals = r.per_dataset.get(d, [])
-            line += [fmt([a for a, _ in vals]), fmt([b for _, b in vals])]
-        # the mean over datasets, per seed, then over seeds
-        means1p, means1 = [], []
-        for s in range(seeds):
-            got = [r.per_dataset[d][s] for d in datasets if len(r.per_dataset.get(d, [])) > s]
-            if len(got) == len(datasets):
-                means1p.append(float(np.mean([a for a, _ in got])))
-                means1.append(float(np.mean([b for _, b in got])))
-        line += [fmt(means1p), fmt(means1)]
-        body.append(line)
-    return tabulate(body, headers=headers, tablefmt="github", disable_numparse=True)

@@ -91,6 +91,8 @@ def test_an_interrupted_run_is_listed_with_the_command_that_continues_it(synthet
     assert "interrupted" not in text and "trained" in text
     rc, text, _ = _cli(["runs", "--results", str(results), "--show", run_dir.name], capsys)
     assert rc == 0 and "cpu x1 thread" in text and "train loss" in text
+    # the loss that was trained, as checked: pn_vlad's lazy quadruplet with its closest positive
+    assert "lazy_quadruplet(margin=0.5, second_margin=0.2, positive='closest')" in text
     assert "AR@1 by chance" not in text          # prbench train evaluates nothing: no metrics table
     assert (run_dir / "training_curves.png").stat().st_size > 1000
 

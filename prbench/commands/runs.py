@@ -68,6 +68,9 @@ def _show(r) -> int:
              ("steps", m.get("steps")), ("train seconds", m.get("train_seconds"))]
     if r.given_weights:
         facts.append(("weights", (m.get("weights") or {}).get("describe")))
+    elif m.get("loss"):   # what was trained: the checked loss (prbench.specs), not the card's section
+        loss = m["loss"]
+        facts.insert(5, ("loss", f"{loss['name']}({', '.join(f'{k}={v!r}' for k, v in loss['params'].items())})"))
     print(tabulate([[k, "–" if v is None else v] for k, v in facts], tablefmt="plain"))
     hist_path = r.path / "history.json"
     history = json.loads(hist_path.read_text()) if hist_path.is_file() else {}

@@ -9,11 +9,12 @@ signals), ``engine`` (the loop), ``logs`` (the run's log file).
 from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, calibrate_batch_norms, initial_model,
                          latest_checkpoint, load_checkpoint, read_checkpoint, save_checkpoint)
 from .engine import CURVE_STEPS, TrainingDiverged, TrainingInterrupted, TrainResult, train
-from .recipe import Recipe, bn_decay, card_loss, check_card, learning_rate, model_hash, weights_digest
+from .recipe import (Recipe, bn_decay, card_loss, check_card, learning_rate, loss_spec, miner_spec, model_hash,
+                     weights_digest)
 from .step import split_descriptors, train_step
 
 __all__ = [
-    "train", "TrainResult", "Recipe", "check_card", "card_loss", "load_checkpoint", "read_checkpoint",
+    "train", "TrainResult", "Recipe", "check_card", "card_loss", "loss_spec", "miner_spec", "load_checkpoint", "read_checkpoint",
     "save_checkpoint", "latest_checkpoint", "learning_rate", "bn_decay", "TrainingDiverged",
     "TrainingInterrupted", "CheckpointError", "CHECKPOINT_FORMAT", "train_step", "split_descriptors",
     "model_hash", "weights_digest", "initial_model", "calibrate_batch_norms", "CURVE_STEPS",

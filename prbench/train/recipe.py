@@ -5,7 +5,6 @@ computes them (design notes: docs/training.md)."""
 from __future__ import annotations
 
 import hashlib
-import logging
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -14,11 +13,11 @@ import torch
 from ..cards import Card
 from ..errors import CardError
 from ..io import stable_hash
-from ..losses import build_loss, loss_parameters
-from ..mining import build_miner, miner_parameters
+from ..losses import build_loss
+from ..mining import build_miner
+from ..registry import LOSSES, MINERS
+from ..specs import CallSpec, overridden_keys, resolve_call
 
-
-log = logging.getLogger("prbench.train")
 
 
 # -- the recipe ------------------------------------------------------------------------------------
@@ -116,20 +115,41 @@ class Recipe:
         return r
 
 
-def card_loss(card: Card) -> Callable:
-    """The loss of a card's ``loss:`` section (its parameters checked; the ones this loss does
-    not use, e.g. HPHN's second margin, are left out)."""
+def loss_spec(card: Card) -> CallSpec:
+    """The loss of a card's ``loss:`` section, checked against the loss's signature: a parameter
+    set by ``--set`` that this loss does not take is an error; one the card's base chain carries
+    for another loss (the base's β under HPHN) is left out (:func:`prbench.specs.resolve_call`)."""
     section = card.get("loss")
     if isinstance(section, str):
-        return build_loss(section)
+        section = {"name": section}
     if not isinstance(section, dict) or "name" not in section:
         raise CardError(f"method card {card.name!r} ({card.path}) has no loss.name")
-    params = {k: v for k, v in section.items() if k != "name"}
-    accepted = loss_parameters(section["name"])
-    unused = sorted(set(params) - set(accepted))
-    if unused:
-        log.debug("loss %s does not use %s", section["name"], ", ".join(unused))
-    return build_loss(section["name"], **{k: v for k, v in params.items() if k in accepted})
+    return resolve_call(LOSSES, "loss", section, explicit=overridden_keys(card.overrides, "loss"),
+                        where=f"method card {card.name!r}", key="loss")
+
+
+def miner_spec(card: Card) -> CallSpec | Any:
+    """The miner of a card's ``train.mining`` section, checked like :func:`loss_spec` (a miner
+    object in the section's name is returned as it is)."""
+    section = dict(Recipe.from_card(card).mining)
+    if not isinstance(section["name"], str):
+        return section["name"]
+    return resolve_call(MINERS, "miner", section, explicit=overridden_keys(card.overrides, "train.mining"),
+                        where=f"method card {card.name!r}", key="train.mining")
+
+
+def card_loss(card: Card) -> Callable:
+    """The loss :func:`loss_spec` names, built."""
+    spec = loss_spec(card)
+    return build_loss(spec.name, **spec.kwargs)
+
+
+def build_card_miner(card: Card) -> tuple[Any, dict]:
+    """The miner :func:`miner_spec` names, built, and its record (checkpoints, history.json)."""
+    spec = miner_spec(card)
+    if isinstance(spec, CallSpec):
+        return build_miner(spec.name, **spec.kwargs), spec.record()
+    return build_miner(spec), {"name": None, "object": f"{type(spec).__module__}.{type(spec).__qualname__}"}
 
 
 def check_card(card: Card) -> Recipe:
@@ -137,12 +157,7 @@ def check_card(card: Card) -> Recipe:
     what ``prbench run``/``train``/``tables`` call before any work starts."""
     recipe = Recipe.from_card(card)
     card_loss(card)
-    mining = dict(recipe.mining)
-    name = mining.pop("name")
-    if isinstance(name, str):
-        accepted = miner_parameters(name)
-        mining = {k: v for k, v in mining.items() if k in accepted}
-    build_miner(name, **mining)
+    build_card_miner(card)
     return recipe
 
 
