@@ -420,3 +420,47 @@ def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: s
     g.figure.suptitle(title, y=1.02, fontsize=9)
     atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=110, bbox_inches="tight"))
     plt.close(g.figure)
+
+
+# -- the summary that prbench run prints ---------------------------------------------------------
+
+@dataclass
+class Row:
+    """One method (over seeds) in the printed summary."""
+
+    label: str
+    per_dataset: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # (AR@1%, AR@1)
+
+
+def summary_table(rows: Sequence[Row], datasets: Sequence[str]) -> str:
+    """AR@1% and AR@1 per dataset and their mean; mean ± std over seeds where there are several."""
+    from tabulate import tabulate
+
+    def fmt(vals: list[float]) -> str:
+        if not vals:
+            return "–"
+        if len(vals) == 1:
+            return f"{vals[0]:.2f}"
+        return f"{np.mean(vals):.2f} ± {np.std(vals, ddof=1):.2f}"
+
+    headers = ["method"]
+    for d in datasets:
+        headers += [f"{d} AR@1%", f"{d} AR@1"]
+    headers += ["mean AR@1%", "mean AR@1"]
+    body = []
+    for r in rows:
+        line = [r.label]
+        seeds = max((len(v) for v in r.per_dataset.values()), default=0)
+        for d in datasets:
+            vals = r.per_dataset.get(d, [])
+            line += [fmt([a for a, _ in vals]), fmt([b for _, b in vals])]
+        # the mean over datasets, per seed, then over seeds
+        means1p, means1 = [], []
+        for s in range(seeds):
+            got = [r.per_dataset[d][s] for d in datasets if len(r.per_dataset.get(d, [])) > s]
+            if len(got) == len(datasets):
+                means1p.append(float(np.mean([a for a, _ in got])))
+                means1.append(float(np.mean([b for _, b in got])))
+        line += [fmt(means1p), fmt(means1)]
+        body.append(line)
+    return tabulate(body, headers=headers, tablefmt="github", disable_numparse=True)

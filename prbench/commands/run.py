@@ -206,7 +206,8 @@ def run(args: argparse.Namespace) -> int:
     from ..data.sources import dataset_names, protocol as get_protocol
     from ..errors import PrbenchError
     from ..registry import DATASETS, METHODS
-    from ..runner import Row, Runner, experiment, summary_table
+    from ..runner import Runner, experiment
+    from ..tables import Row, summary_table
 
     # every name first, before any work
     methods = METHODS.resolve_list(args.methods)
