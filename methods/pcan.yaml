@@ -4,15 +4,8 @@ title: PCAN
 paper: "Zhang & Xiao, PCAN, CVPR 2019"
 source: "XLechter/PCAN:pcan_cls.py, pointnet_util.py, train.py"
 summary: PointNetVLAD's PointNet + a PointNet++ attention map weighting NetVLAD's assignment
-base: _base.yaml
+base: _pointnet.yaml    # the backbone is PointNetVLAD-TF's (§4.3)
 model:
-  backbone:               # identical to PointNetVLAD-TF's (§4.3)
-    name: pointnet
-    widths: [64, 64, 64, 128]
-    input_transform: true
-    feature_transform: true
-    tnet_conv_widths: [64, 128, 1024]
-    tnet_fc_widths: [512, 256]
   attention:              # vlad_forward in pcan_cls.py (§4.3); the weight multiplies A after the softmax
     name: pcan_attention
     npoint: 256
