@@ -153,7 +153,9 @@ def test_accumulation_trains_and_the_loader_is_measured(street_tree, tmp_path):
     r = run(smoke("train.epochs=1", "train.accumulate=4"), street_tree, tmp_path)
     h = r.history[0]
     assert h["steps"] == 12 and np.isfinite(h["train_loss"])
-    assert h["data_seconds"] >= 0 and h["model_seconds"] > 0 and h["clouds_per_second"] > 0
+    # loading and the model are timed separately, and together within the epoch's wall time
+    assert h["data_seconds"] > 0 and h["model_seconds"] > 0 and h["clouds_per_second"] > 0
+    assert h["data_seconds"] + h["model_seconds"] <= h["seconds"]
 
 
 def test_checkpoints_refuse_another_card(street_tree, reference, tmp_path):

@@ -20,8 +20,7 @@ from prbench.cards import load_card
 from prbench.data.tuples import CloudStore, sample_tuple
 from prbench.embed import embed
 from prbench.evaluate import average_recall
-from prbench.losses import build_loss, loss_parameters
-from prbench.train import initial_model, split_descriptors, train
+from prbench.train import card_loss, initial_model, split_descriptors, train
 
 METHOD = "pn_vlad"
 
@@ -55,8 +54,7 @@ def fixed_tuple_loss(model, card, ts, root, n=160):
         if len(tuples) == n:
             break
     store = CloudStore(root, ts.files, card["model"]["num_points"], preload=False)
-    params = {k: v for k, v in card["loss"].items() if k in loss_parameters(card["loss"]["name"])}
-    loss = build_loss(card["loss"]["name"], **params)
+    loss = card_loss(card)   # the loss the engine trains with (its parameters checked)
     bq = r["queries_per_batch"]
     net = copy.deepcopy(model).train()
     values = []
