@@ -17,8 +17,9 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 import torch
 
-from .data.tuples import _FileClouds, default_workers, progress_enabled
+from .data.tuples import _FileClouds, default_workers
 from .errors import PrbenchError
+from .progress import progress_enabled
 
 __all__ = ["embed", "embed_clouds", "resolve_device", "model_num_points", "eval_mode"]
 

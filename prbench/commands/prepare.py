@@ -46,13 +46,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
-
     from tabulate import tabulate
 
     from ..data.queries import FORMATS, prepare
     from ..data.sources import SIZES, dataset_names, protocol_names
     from ..errors import UnknownNameError
+    from ..progress import progress_enabled
 
     # every name first, before any work
     if args.fmt not in FORMATS:
@@ -65,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = prepare(args.data_root, args.out, protocols=protocols, datasets=args.datasets, fmt=args.fmt,
                   synthetic=args.synthetic, size=args.size, seed=args.seed,
-                  progress=not os.environ.get("PRBENCH_NO_PROGRESS"), check_points=args.check_points,
+                  progress=progress_enabled(), check_points=args.check_points,
                   shuffle_seed=args.shuffle_seed)
     import json
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import DataError, PrbenchError
 from ..io import atomic_open, atomic_write_text
+from ..progress import progress_bar
 
 log = logging.getLogger("prbench.data")
 
@@ -402,14 +403,6 @@ def _sibling_cards(folder: str, sources: set, cache: dict) -> list[dict]:
     return cards
 
 
-def _progress(iterable, total: int, desc: str, enabled: bool):
-    if enabled and not os.environ.get("PRBENCH_NO_PROGRESS"):
-        from tqdm.auto import tqdm
-
-        return tqdm(iterable, total=total, desc=desc, unit="file", leave=False)
-    return iterable
-
-
 def _check_points(root: Path, files: list[str], sizes: list[tuple[int, int]], stamp_dir: Path | None,
                   progress: bool) -> list[str]:
     """Read every listed submap; a NaN or infinite coordinate is a problem naming the file.
@@ -423,7 +416,7 @@ def _check_points(root: Path, files: list[str], sizes: list[tuple[int, int]], st
         return []
     log.info("checking the points of %d submaps in %s", len(files), root)
     bad: dict[str, list[str]] = {}
-    for rel in _progress(files, len(files), "checking submaps", progress):
+    for rel in progress_bar(files, len(files), "checking submaps", progress):
         pts = np.fromfile(root / rel, dtype=BIN_DTYPE)
         if not np.isfinite(pts).all():
             nbad = int((~np.isfinite(pts.reshape(-1, 3))).any(axis=1).sum())

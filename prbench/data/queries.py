@@ -31,6 +31,7 @@ import numpy as np
 
 from ..errors import DataError, PrbenchError
 from ..io import atomic_open, atomic_save, atomic_write_json
+from ..progress import progress_bar
 
 log = logging.getLogger("prbench.data")
 
@@ -431,12 +432,10 @@ def write_official_training(ts: TrainingSet, path: str | os.PathLike, *, rng: np
     layout, negatives shuffled) as a stream, one query at a time, so memory stays at one query's
     lists instead of the ~17 GB the official script holds at Oxford scale. ``pickle.load`` reads
     it back as the plain dict."""
-    from .layout import _progress
-
     rng = rng if rng is not None else np.random.default_rng(0)
     with atomic_open(path, "wb") as f:
         f.write(b"\x80\x02}")  # PROTO 2, EMPTY_DICT
-        it = _progress(range(len(ts)), len(ts), f"writing {Path(path).name}", progress)
+        it = progress_bar(range(len(ts)), len(ts), f"writing {Path(path).name}", progress)
         batch = []
         for i in it:
             batch.append(_pickle_body(i) + _pickle_body(ts._official_entry(i, rng)))

@@ -182,7 +182,8 @@ def _compute(paths: list[Path], num_points: int, workers: int | None, progress: 
     import torch
     from tqdm.auto import tqdm
 
-    from .tuples import default_workers, progress_enabled
+    from ..progress import progress_enabled
+    from .tuples import default_workers
 
     workers = default_workers() if workers is None else workers
     data = _Reduce(paths, num_points)

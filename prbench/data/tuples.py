@@ -27,7 +27,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
-from ..errors import PrbenchError
+from ..progress import progress_enabled  # re-exported: train/engine.py imports it from here
 from .layout import POINTS_PER_SUBMAP, read_bin
 
 __all__ = [
@@ -41,11 +41,6 @@ log = logging.getLogger("prbench.data.tuples")
 
 #: reasons a tuple is faulty (the official code prints FAULTY TUPLE / NO OTHER NEG)
 FAULTS = ("few_positives", "few_negatives", "no_other_negative")
-
-def progress_enabled(progress: bool = True) -> bool:
-    """Progress bars unless turned off here or by ``PRBENCH_NO_PROGRESS=1``."""
-    return bool(progress) and os.environ.get("PRBENCH_NO_PROGRESS", "").strip() not in ("1", "true", "yes")
-
 
 def default_workers() -> int:
     """Loader worker processes: the cores there are, less one for the model, at most 8."""

@@ -93,10 +93,6 @@ def default_workers(jobs: int) -> int:
     return max(1, min(cpus, jobs))
 
 
-def _progress_disabled(progress: bool) -> bool:
-    return (not progress) or os.environ.get("PRBENCH_NO_PROGRESS", "") not in ("", "0")
-
-
 def _layout(name: str):
     """The street grid and route of a set (fixed; cached per process)."""
     cached = _LAYOUTS.get(name)
@@ -214,6 +210,7 @@ def _execute(jobs: list, workers: int | None, progress: bool) -> list[dict]:
     """Run the jobs (one per run) in worker processes; results in the order of ``jobs``."""
     from tqdm import tqdm
 
+    from ...progress import progress_enabled
     from .pipeline import run_job
 
     n = default_workers(len(jobs)) if workers is None else max(1, int(workers))
@@ -221,7 +218,7 @@ def _execute(jobs: list, workers: int | None, progress: bool) -> list[dict]:
     # the longest runs first, so that the workers finish together
     order = sorted(range(len(jobs)), key=lambda i: -(jobs[i].plan.span[1] - jobs[i].plan.span[0]))
     if n == 1:
-        with tqdm(total=len(jobs), unit="run", desc="synth", disable=_progress_disabled(progress)) as bar:
+        with tqdm(total=len(jobs), unit="run", desc="synth", disable=not progress_enabled(progress)) as bar:
             for i in order:
                 results[i] = run_job(jobs[i])
                 bar.update(1)
@@ -229,7 +226,7 @@ def _execute(jobs: list, workers: int | None, progress: bool) -> list[dict]:
     # multiprocessing.Pool forks all its workers before it starts any helper thread
     pool = _pool_context().Pool(n)
     try:
-        with tqdm(total=len(jobs), unit="run", desc="synth", disable=_progress_disabled(progress)) as bar:
+        with tqdm(total=len(jobs), unit="run", desc="synth", disable=not progress_enabled(progress)) as bar:
             for i, res in pool.imap_unordered(_indexed_job, [(i, jobs[i]) for i in order]):
                 results[i] = res
                 bar.update(1)

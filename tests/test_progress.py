@@ -1,0 +1,31 @@
+"""One rule for ``PRBENCH_NO_PROGRESS``, shared by every loop that shows a bar."""
+
+import pytest
+
+from prbench.progress import progress_bar, progress_enabled
+
+
+@pytest.mark.parametrize("value, shown", [(None, True), ("", True), ("0", True), (" 0 ", True),
+                                          ("1", False), ("true", False), ("yes", False), ("no", False)])
+def test_the_variable_set_to_anything_but_empty_or_0_turns_bars_off(monkeypatch, value, shown):
+    if value is None:
+        monkeypatch.delenv("PRBENCH_NO_PROGRESS", raising=False)
+    else:
+        monkeypatch.setenv("PRBENCH_NO_PROGRESS", value)
+    assert progress_enabled() is shown and progress_enabled(True) is shown
+    assert progress_enabled(False) is False
+    items = [1, 2, 3]
+    bar = progress_bar(items, len(items), "test")
+    assert (bar is items) is not shown and list(bar) == items
+
+
+def test_only_progress_py_reads_the_variable_and_cli_py_sets_it():
+    from pathlib import Path
+
+    import prbench
+    import prbench.data.tuples as tuples
+
+    pkg = Path(prbench.__file__).resolve().parent
+    named = {f.relative_to(pkg).as_posix() for f in pkg.rglob("*.py") if "PRBENCH_NO_PROGRESS" in f.read_text()}
+    assert named == {"progress.py", "cli.py"}
+    assert tuples.progress_enabled is progress_enabled  # the old import path of train/engine.py
