@@ -387,3 +387,12 @@ def test_every_bad_input_through_the_cli(mutate, benchmark_copy, prbench_home, t
     assert code == 2
     assert expected in stderr and "Traceback" not in stderr and "prbench: error: " in stderr
     assert not out.exists()
+
+
+def test_the_layout_import_path_re_exports_files_runs_and_validate():
+    from prbench.data import files, layout, runs, validate
+
+    for name in layout.__all__:
+        assert any(vars(m).get(name, files) is getattr(layout, name) for m in (files, runs, validate)), name
+    assert {"read_bin", "write_bin", "read_locations", "find_data_root", "card_runs", "validate_tree",
+            "TreeReport", "RunTable", "BIN_BYTES"} <= set(layout.__all__)

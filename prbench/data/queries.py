@@ -615,7 +615,7 @@ def _protocol_datasets(proto: Mapping, synthetic: bool) -> list[str]:
 
 def build_training_set(report, proto: Mapping, train_datasets: Sequence[str], kind: str = "training") -> TrainingSet:
     """The training (rows outside every box) or validation (rows inside, ``kind="validation"``)
-    set of a protocol, from a validated tree (:func:`prbench.data.layout.validate_tree`)."""
+    set of a protocol, from a validated tree (:func:`prbench.data.validate.validate_tree`)."""
     cards = [report.cards[d] for d in train_datasets]
     centres, widths = _centres(cards)
     pos_r = _radius(cards, proto["positive_radius"], f"{proto['name']} positives")
@@ -709,7 +709,7 @@ def _default_cache() -> Path:
 
 
 def _validated(source, needs: Mapping[str, Iterable[str]], cache_dir: Path, progress: bool, check_points: bool):
-    from .layout import validate_tree
+    from .validate import validate_tree
 
     return validate_tree(source.root, needs, check_points=check_points, stamp_dir=cache_dir / "verified",
                          progress=progress)
@@ -866,7 +866,7 @@ def prepare(data_root, out_dir, *, protocols: Sequence[str] | str = ("baseline",
         if "test" not in needs[d]:
             needs[d].append("test")
     out = Path(out_dir)
-    from .layout import validate_tree
+    from .validate import validate_tree
 
     report = validate_tree(source.root, needs, check_points=check_points,
                            stamp_dir=_default_cache() / "verified", progress=progress)

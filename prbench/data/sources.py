@@ -37,10 +37,10 @@ class Source:
 def resolve_source(data_root: str | os.PathLike | Source | None = None, *, synthetic: bool = False,
                    size: str = "cpu", seed: int = 0) -> Source:
     """The tree to read: the real benchmark (``data_root``, ``$PRBENCH_DATA_ROOT`` or the default
-    data root; see :func:`prbench.data.layout.find_data_root`) or, with ``synthetic``, the
+    data root; see :func:`prbench.data.runs.find_data_root`) or, with ``synthetic``, the
     synthetic stand-in: ``data_root`` if given (a tree written by ``prbench synth``), else the one
     of ``size``/``seed`` under the data home, generated on first use."""
-    from .layout import find_data_root
+    from .runs import find_data_root
 
     if isinstance(data_root, Source):
         return data_root
@@ -60,7 +60,7 @@ def resolve_source(data_root: str | os.PathLike | Source | None = None, *, synth
 
 
 def _card(name: str) -> dict:
-    from .layout import dataset_card
+    from .runs import dataset_card
 
     return dataset_card(name)
 

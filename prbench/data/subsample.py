@@ -112,7 +112,7 @@ def _write_cache(path: Path, entries: dict[str, tuple[int, int, np.ndarray]]) ->
 
 
 def _reduce_file(args: tuple[str, int]) -> np.ndarray:
-    from .layout import read_bin
+    from .files import read_bin
 
     path, num_points = args
     return farthest_point_indices(read_bin(path), num_points)

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ..progress import progress_enabled  # re-exported: train/engine.py imports it from here
-from .layout import POINTS_PER_SUBMAP, read_bin
+from .files import POINTS_PER_SUBMAP, read_bin
 
 __all__ = [
     "load_cloud", "load_clouds", "CloudStore", "rotation_matrices", "rotate_z",

@@ -146,7 +146,8 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
     submap is a query).
     """
     from ...cards import load_card
-    from ..layout import POINTS_PER_SUBMAP, card_runs, read_bin, run_folders
+    from ..files import POINTS_PER_SUBMAP, read_bin
+    from ..runs import card_runs, run_folders
     from ..subsample import subset_indices
     from .sets import SETS
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..layout import write_bin, write_locations
+from ..files import write_bin, write_locations
 from .sensor import Primitives, cast_frames, pushbroom, spinning
 from .sets import SETS, RunPlan, SetSpec
 from .submaps import GROUND_THRESHOLD, LEAF_START, build_submap, segment

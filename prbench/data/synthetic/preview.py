@@ -12,7 +12,7 @@ __all__ = ["render_preview", "read_test_locations"]
 
 def read_test_locations(root: Path, name: str) -> dict[str, tuple[list[str], np.ndarray]]:
     """Per run of a set: the test-folder stems and their (northing, easting)."""
-    from ..layout import read_locations
+    from ..files import read_locations
     from .sets import SETS
 
     spec = SETS[name]
@@ -55,7 +55,7 @@ def render_preview(root: str | os.PathLike, out_png: str | os.PathLike, *, subma
 
     from ...cards import load_card
     from ...io import atomic_save
-    from ..layout import read_bin
+    from ..files import read_bin
     from . import SETS, _world, knob_defaults, tree_info
 
     root = Path(root)

@@ -120,7 +120,7 @@ def kept_indices(spec: SetSpec, size: str) -> list[int]:
 
     In-house: ``run1 .. runN``, the first ``n``. Oxford-style: :data:`OXFORD_SIZE_RUNS`. Either way
     the test runs of a size are a leading prefix of the card's ``runs.test`` list (the rule
-    ``prbench.data.layout.card_runs`` applies to synthetic cards).
+    ``prbench.data.runs.card_runs`` applies to synthetic cards).
     """
     if spec.run_prefix is not None:
         return list(range(spec.runs[size]))

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..layout import POINTS_PER_SUBMAP
+from ..files import POINTS_PER_SUBMAP
 
 __all__ = ["GROUND_THRESHOLD", "LEAF_START", "LEAF_STEP", "segment", "voxel_count", "leaf_size",
            "grid_average", "normalise", "build_submap"]
