@@ -143,7 +143,7 @@ def _as_runs(arrays, what: str) -> list[np.ndarray]:
 
 def _neighbour_csr(query_sets, lens_q: list[int], lens_db: list[int]):
     """``(offsets, indptr, indices)`` over slots ``g * R + m`` from an official query structure or an
-    :class:`~prbench.data.queries.EvaluationSet`."""
+    :class:`~prbench.data.sets.EvaluationSet`."""
     R = len(lens_q)
     if hasattr(query_sets, "neighbour_csr"):
         offsets, ptr, idx = query_sets.neighbour_csr()
@@ -294,7 +294,7 @@ def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray]
 
     ``database[m]`` / ``queries[n]``: ``(len_run, D)`` descriptor arrays per run; ``query_sets``:
     the official query structure (``query_sets[n][i][m]`` = indices into ``database[m]`` within
-    25 m) or an :class:`~prbench.data.queries.EvaluationSet`. Pairs with no evaluable query are
+    25 m) or an :class:`~prbench.data.sets.EvaluationSet`. Pairs with no evaluable query are
     reported in ``excluded_pairs`` and left out of the averages, with a warning (the official code
     divides by zero there). A database run smaller than ``num_neighbors`` retrieves all its rows
     (the official KD-tree query fails there).

@@ -5,7 +5,7 @@ A *cell* is a set of numbers that must not drop:
 * ``<method>/<dataset>``: every registered method (built-in and plugin) trained at a profile
   (``regress`` for CI) with seed 0 on the synthetic benchmark's baseline protocol, measured by AR@1%
   and AR@1 on one set (``synth-oxford``) and by ``fit_recall_at_1``, AR@1 over the training runs'
-  own places (:func:`prbench.data.queries.training_places_set`). The fit is what makes the check see
+  own places (:func:`prbench.data.build.training_places_set`). The fit is what makes the check see
   training: at a CI budget the test-set recall of the batch-normalised backbones (PointOE,
   PointNet++) does not move when their loss is broken, their fit does (tests/test_regress.py).
   The runs go through the run store, so a second check reuses them;

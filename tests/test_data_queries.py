@@ -241,3 +241,13 @@ def test_resolve_source(benchmark_root, monkeypatch):
     assert resolve_source(benchmark_root, synthetic=True).synthetic and len(calls) == 1  # a named tree
     with pytest.raises(PrbenchError, match="unknown synthetic size 'huge'"):
         resolve_source(synthetic=True, size="huge")
+
+
+def test_the_queries_import_path_re_exports_the_data_modules():
+    from prbench.data import build, neighbours, official, prepare, queries, sets
+
+    for name in queries.__all__:
+        assert any(vars(m).get(name, queries) is getattr(queries, name)
+                   for m in (neighbours, sets, official, build, prepare)), name
+    assert {"training_set", "validation_set", "evaluation_set", "load_prepared", "load_official_training",
+            "build_training_set", "training_places_set", "TrainingSet", "EvaluationSet", "prepare"} <= set(queries.__all__)

@@ -40,7 +40,8 @@ def test_the_code_version_covers_every_module_that_decides_a_result():
     assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} <= files
     assert {"models.py", "losses.py", "evaluate.py", "embed.py", "weights.py", "nn/layers.py",
             "data/tuples.py", "data/queries.py", "data/layout.py", "data/files.py", "data/runs.py",
-            "data/validate.py"} <= files
+            "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",
+            "data/prepare.py"} <= files
     assert not any(f.startswith(("commands/", "data/synthetic/")) for f in files)
     assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py"}
 

@@ -1,4 +1,7 @@
 """The PointNetVLAD benchmark: the .bin/.csv file contract (files), the data root and run
-selection by name (runs), tree validation (validate), query/tuple generation (queries), the
-synthetic stand-in (synthetic), torch datasets and tuple sampling (tuples). ``layout`` re-exports
-files, runs and validate under their former import path."""
+selection by name (runs), tree validation (validate), the neighbour geometry (neighbours), the
+training and evaluation sets (sets), the official pickles (official), building the sets of a tree
+(build), the cached entry points and ``prepare`` (prepare), the source of a tree (sources), the
+synthetic stand-in (synthetic), torch datasets and tuple sampling (tuples), farthest point
+sampling (subsample). ``layout`` re-exports files, runs and validate, ``queries`` neighbours, sets,
+official, build and prepare, under their former import paths."""
