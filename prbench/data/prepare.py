@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 
@@ -21,6 +23,10 @@ from ..io import atomic_write_json
 from .build import _protocol_datasets, build_evaluation_set, build_sets, build_training_set, input_hash
 from .official import write_official_evaluation, write_official_training
 from .sets import FORMAT_VERSION, EvaluationSet, TrainingSet, load_prepared
+
+if TYPE_CHECKING:
+    from .sources import Source
+    from .validate import TreeReport
 
 log = logging.getLogger("prbench.data")
 
@@ -33,11 +39,41 @@ def _default_cache() -> Path:
     return data_home() / "prepared"
 
 
-def _validated(source, needs: Mapping[str, Iterable[str]], cache_dir: Path, progress: bool, check_points: bool):
+@dataclass(frozen=True)
+class _Inputs:
+    """A validated tree and the canonical names of what was asked of it."""
+
+    source: Source
+    report: TreeReport
+    train_of: dict[str, list[str]]  # protocol name -> its training datasets
+    eval_names: list[str]           # the datasets to evaluate on
+
+
+def _validated_inputs(data_root, protos: Sequence[Mapping], datasets, *, synthetic: bool, size: str, seed: int,
+                      cache: Path, progress: bool, check_points: bool) -> _Inputs:
+    """The preamble of every entry point: resolve the source (the real tree or the synthetic
+    stand-in) and every dataset name on it (a real name maps to its twin there), then validate the
+    parts of the tree they need (the training runs of each protocol in ``protos``, the test runs of
+    each of ``datasets``), stamping a points check under ``cache/"verified"``."""
+    from .sources import dataset_names, resolve_source
     from .validate import validate_tree
 
-    return validate_tree(source.root, needs, check_points=check_points, stamp_dir=cache_dir / "verified",
-                         progress=progress)
+    source = resolve_source(data_root, synthetic=synthetic, size=size, seed=seed)
+    eval_names = dataset_names(datasets, synthetic=source.synthetic)
+    train_of = {p["name"]: _protocol_datasets(p, source.synthetic) for p in protos}
+    needs: dict[str, list[str]] = {}
+    for names in train_of.values():
+        for d in names:
+            needs.setdefault(d, [])
+            if "train" not in needs[d]:
+                needs[d].append("train")
+    for d in eval_names:
+        needs.setdefault(d, [])
+        if "test" not in needs[d]:
+            needs[d].append("test")
+    report = validate_tree(source.root, needs, check_points=check_points, stamp_dir=cache / "verified",
+                           progress=progress)
+    return _Inputs(source, report, train_of, eval_names)
 
 
 def _cached(path: Path, build):
@@ -54,6 +90,26 @@ def _cached(path: Path, build):
     return obj
 
 
+def _cached_set(kind: str, data_root, proto: Mapping | None, dataset: str | None, *,
+                cache_dir: str | os.PathLike | None, **options) -> TrainingSet | EvaluationSet:
+    """The set of ``kind`` ("training" or "validation" of ``proto``, "evaluation" of ``dataset``):
+    validate the tree, then load the cached set or build and cache it."""
+    cache = Path(cache_dir) if cache_dir is not None else _default_cache()
+    inputs = _validated_inputs(data_root, [proto] if proto is not None else [],
+                               [dataset] if kind == "evaluation" else None, cache=cache, **options)
+    report = inputs.report
+    if kind == "evaluation":
+        (name,) = inputs.eval_names
+        probe = input_hash(report, None, [name], kind)
+        build = partial(build_evaluation_set, report, name)
+    else:
+        name = proto["name"]
+        train = inputs.train_of[name]
+        probe = input_hash(report, proto, train, kind)
+        build = partial(build_training_set, report, proto, train, kind)
+    return _cached(cache / f"{kind}-{name}-{probe[:16]}.npz", build)
+
+
 def training_set(data_root=None, protocol: str = "baseline", *, synthetic: bool = False, size: str = "cpu",
                  seed: int = 0, cache_dir: str | os.PathLike | None = None, progress: bool = True,
                  check_points: bool = True) -> TrainingSet:
@@ -65,16 +121,10 @@ def training_set(data_root=None, protocol: str = "baseline", *, synthetic: bool 
     file keyed by a hash of every input (the CSV bytes, the resolved cards, the protocol and the
     code version), so a changed tree is never served stale tuples.
     """
-    from .sources import protocol as get_protocol, resolve_source
+    from .sources import protocol as get_protocol
 
-    proto = get_protocol(protocol)
-    source = resolve_source(data_root, synthetic=synthetic, size=size, seed=seed)
-    cache = Path(cache_dir) if cache_dir is not None else _default_cache()
-    train = _protocol_datasets(proto, source.synthetic)
-    report = _validated(source, {d: ("train",) for d in train}, cache, progress, check_points)
-    probe = input_hash(report, proto, train, "training")
-    return _cached(cache / f"training-{proto['name']}-{probe[:16]}.npz",
-                   lambda: build_training_set(report, proto, train, "training"))
+    return _cached_set("training", data_root, get_protocol(protocol), None, cache_dir=cache_dir,
+                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points)
 
 
 def validation_set(data_root=None, protocol: str = "baseline", *, synthetic: bool = False, size: str = "cpu",
@@ -82,30 +132,19 @@ def validation_set(data_root=None, protocol: str = "baseline", *, synthetic: boo
                    check_points: bool = True) -> TrainingSet:
     """The validation tuples of ``protocol`` (``test_queries_baseline``: the in-region rows of the
     baseline training folders; the refine protocol uses the same, as the official code does)."""
-    from .sources import protocol as get_protocol, resolve_source
+    from .sources import protocol as get_protocol
 
     proto = get_protocol(get_protocol(protocol).get("validation") or "baseline")
-    source = resolve_source(data_root, synthetic=synthetic, size=size, seed=seed)
-    cache = Path(cache_dir) if cache_dir is not None else _default_cache()
-    train = _protocol_datasets(proto, source.synthetic)
-    report = _validated(source, {d: ("train",) for d in train}, cache, progress, check_points)
-    probe = input_hash(report, proto, train, "validation")
-    return _cached(cache / f"validation-{proto['name']}-{probe[:16]}.npz",
-                   lambda: build_training_set(report, proto, train, "validation"))
+    return _cached_set("validation", data_root, proto, None, cache_dir=cache_dir,
+                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points)
 
 
 def evaluation_set(data_root=None, dataset: str = "oxford", *, synthetic: bool = False, size: str = "cpu",
                    seed: int = 0, cache_dir: str | os.PathLike | None = None, progress: bool = True,
                    check_points: bool = True) -> EvaluationSet:
     """The evaluation sets of one dataset (with ``synthetic``, a real name maps to its twin)."""
-    from .sources import dataset_names, resolve_source
-
-    source = resolve_source(data_root, synthetic=synthetic, size=size, seed=seed)
-    (name,) = dataset_names([dataset], synthetic=source.synthetic)
-    cache = Path(cache_dir) if cache_dir is not None else _default_cache()
-    report = _validated(source, {name: ("test",)}, cache, progress, check_points)
-    probe = input_hash(report, None, [name], "evaluation")
-    return _cached(cache / f"evaluation-{name}-{probe[:16]}.npz", lambda: build_evaluation_set(report, name))
+    return _cached_set("evaluation", data_root, None, dataset, cache_dir=cache_dir,
+                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points)
 
 
 def _manifest_entry(obj, kind: str, name: str) -> dict:
@@ -134,7 +173,7 @@ def prepare(data_root, out_dir, *, protocols: Sequence[str] | str = ("baseline",
     """
     import time
 
-    from .sources import dataset_names, protocol as get_protocol, protocol_names, resolve_source
+    from .sources import protocol as get_protocol, protocol_names
 
     if fmt not in FORMATS:
         from ..errors import UnknownNameError
@@ -142,30 +181,15 @@ def prepare(data_root, out_dir, *, protocols: Sequence[str] | str = ("baseline",
         raise UnknownNameError("format", fmt, FORMATS)
     t0 = time.perf_counter()
     protos = [get_protocol(p) for p in protocol_names(protocols)]
-    source = resolve_source(data_root, synthetic=synthetic, size=size, seed=seed)
-    syn = source.synthetic
     if datasets is None:
         wanted: list[str] = []
         for p in protos:
             wanted += [d for d in p["evaluate"] if d not in wanted]
         datasets = wanted
-    eval_names = dataset_names(datasets, synthetic=syn)
-    train_of = {p["name"]: _protocol_datasets(p, syn) for p in protos}
-    needs: dict[str, list[str]] = {}
-    for names in train_of.values():
-        for d in names:
-            needs.setdefault(d, [])
-            if "train" not in needs[d]:
-                needs[d].append("train")
-    for d in eval_names:
-        needs.setdefault(d, [])
-        if "test" not in needs[d]:
-            needs[d].append("test")
+    inputs = _validated_inputs(data_root, protos, datasets, synthetic=synthetic, size=size, seed=seed,
+                               cache=_default_cache(), progress=progress, check_points=check_points)
+    source, report, train_of, eval_names = inputs.source, inputs.report, inputs.train_of, inputs.eval_names
     out = Path(out_dir)
-    from .validate import validate_tree
-
-    report = validate_tree(source.root, needs, check_points=check_points,
-                           stamp_dir=_default_cache() / "verified", progress=progress)
     rng = np.random.default_rng(shuffle_seed)
     written: dict[str, dict] = {}
     for kind, name, obj, official_names in build_sets(report, protos, train_of, eval_names):
@@ -185,7 +209,7 @@ def prepare(data_root, out_dir, *, protocols: Sequence[str] | str = ("baseline",
     from .. import __version__
 
     manifest = {"prbench": __version__, "format": fmt, "format_version": FORMAT_VERSION,
-                "data_root": str(source.root), "synthetic": syn, "size": source.size, "seed": source.seed,
+                "data_root": str(source.root), "synthetic": source.synthetic, "size": source.size, "seed": source.seed,
                 "protocols": [p["name"] for p in protos], "datasets": eval_names,
                 "ignored": report.ignored, "warnings": report.warnings, "files": written,
                 "seconds": round(time.perf_counter() - t0, 3)}
