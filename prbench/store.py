@@ -47,7 +47,7 @@ log = logging.getLogger("prbench.store")
 #: run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
                    "paths.py", "plugins.py", "registry.py", "cards.py", "errors.py", "io.py", "progress.py",
-                   "tfbundle.py", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic", "_cards")
+                   "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic", "_cards")
 
 
 def result_code_files() -> list[Path]:

@@ -42,8 +42,8 @@ def test_the_code_version_covers_every_module_that_decides_a_result():
             "data/tuples.py", "data/queries.py", "data/layout.py", "data/files.py", "data/runs.py",
             "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",
             "data/prepare.py"} <= files
-    assert not any(f.startswith(("commands/", "data/synthetic/")) for f in files)
-    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py"}
+    assert not any(f.startswith(("commands/", "data/synthetic/", "tfbundle/")) for f in files)
+    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py", "progress.py"}
 
 
 def test_code_version_names_the_package_version():

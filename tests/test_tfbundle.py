@@ -13,7 +13,7 @@ import pytest
 from prbench.errors import PrbenchError
 from prbench.tfbundle import (BundleEntry, CheckpointFormatError, TensorBundle, resolve_checkpoint,
                               write_bundle)
-from prbench import tfbundle as tfb
+from prbench.tfbundle import sstable
 from shared_data import missing_reason, shared_data
 
 MODELS = ["pn_vlad", "soe", "pcan"]
@@ -255,7 +255,7 @@ def test_data_file_without_index(ckpt):
 def test_v1_checkpoint(tmp_path):
     # a V1 checkpoint is one sorted-table file at the prefix, with no .index beside it
     v1 = tmp_path / "model.ckpt-1000"
-    v1.write_bytes(tfb._build_table([(b"conv/weights", b"\x08\x01")]))
+    v1.write_bytes(sstable._build_table([(b"conv/weights", b"\x08\x01")]))
     with pytest.raises(CheckpointFormatError) as e:
         TensorBundle(v1)
     msg = str(e.value)
@@ -323,15 +323,15 @@ def test_missing_path(tmp_path):
 # -- hand-made indexes for what TensorFlow could write but the authors' checkpoints do not contain
 
 def _entry(dtype: int, shape: tuple[int, ...], offset: int = 0, size: int = 0, extra: bytes = b"") -> bytes:
-    f = tfb._enc_field
+    f = sstable._enc_field
     dims = b"".join(f(2, 2, f(1, 0, d)) for d in shape)
     return f(1, 0, dtype) + f(2, 2, dims) + f(4, 0, offset) + f(5, 0, size) + extra
 
 
 def _make(tmp_path: Path, items, header: bytes | None = None) -> Path:
     prefix = tmp_path / "hand.ckpt"
-    header = tfb._enc_field(1, 0, 1) if header is None else header
-    index_file(prefix).write_bytes(tfb._build_table([(b"", header), *items]))
+    header = sstable._enc_field(1, 0, 1) if header is None else header
+    index_file(prefix).write_bytes(sstable._build_table([(b"", header), *items]))
     data_file(prefix).write_bytes(b"\x00" * 64)
     return prefix
 
@@ -348,14 +348,14 @@ def test_string_tensor_is_listed_but_not_read(tmp_path):
 
 
 def test_partitioned_variable_is_refused(tmp_path):
-    prefix = _make(tmp_path, [(b"emb", _entry(1, (4,), extra=tfb._enc_field(7, 2, b"")))])
+    prefix = _make(tmp_path, [(b"emb", _entry(1, (4,), extra=sstable._enc_field(7, 2, b"")))])
     with pytest.raises(CheckpointFormatError, match="partitioned") as e:
         TensorBundle(prefix)
     assert "emb" in str(e.value)
 
 
 def test_big_endian_is_refused(tmp_path):
-    prefix = _make(tmp_path, [], header=tfb._enc_field(1, 0, 1) + tfb._enc_field(2, 0, 1))
+    prefix = _make(tmp_path, [], header=sstable._enc_field(1, 0, 1) + sstable._enc_field(2, 0, 1))
     with pytest.raises(CheckpointFormatError, match="big-endian"):
         TensorBundle(prefix)
 
@@ -364,12 +364,12 @@ def test_size_mismatch_and_bad_shard(tmp_path):
     with pytest.raises(CheckpointFormatError, match="should take 12 bytes"):
         TensorBundle(_make(tmp_path, [(b"w", _entry(1, (3,), 0, 8))]))
     with pytest.raises(CheckpointFormatError, match="shard 3"):
-        TensorBundle(_make(tmp_path, [(b"w", _entry(1, (2,), 0, 8, tfb._enc_field(3, 0, 3)))]))
+        TensorBundle(_make(tmp_path, [(b"w", _entry(1, (2,), 0, 8, sstable._enc_field(3, 0, 3)))]))
 
 
 def test_no_header_entry(tmp_path):
     prefix = tmp_path / "m.ckpt"
-    index_file(prefix).write_bytes(tfb._build_table([(b"w", _entry(1, (2,), 0, 8))]))
+    index_file(prefix).write_bytes(sstable._build_table([(b"w", _entry(1, (2,), 0, 8))]))
     with pytest.raises(CheckpointFormatError, match="no bundle header"):
         TensorBundle(prefix)
 
