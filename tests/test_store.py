@@ -2,7 +2,6 @@
 
 import json
 import multiprocessing as mp
-import os
 import time
 
 import pytest
@@ -39,9 +38,11 @@ def test_the_code_version_covers_every_module_that_decides_a_result():
     files = {f.relative_to(pkg).as_posix() for f in result_code_files()}
     assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} <= files
     assert {"models.py", "losses.py", "evaluate.py", "embed.py", "weights.py", "nn/layers.py",
-            "data/tuples.py", "data/queries.py"} <= files
-    assert not any(f.startswith(("commands/", "data/synthetic/")) for f in files)
-    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py"}
+            "data/tuples.py", "data/queries.py", "data/layout.py", "data/files.py", "data/runs.py",
+            "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",
+            "data/prepare.py"} <= files
+    assert not any(f.startswith(("commands/", "data/synthetic/", "tfbundle/")) for f in files)
+    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py", "progress.py"}
 
 
 def test_code_version_names_the_package_version():

@@ -112,7 +112,7 @@ def _write_cache(path: Path, entries: dict[str, tuple[int, int, np.ndarray]]) ->
 
 
 def _reduce_file(args: tuple[str, int]) -> np.ndarray:
-    from .layout import read_bin
+    from .files import read_bin
 
     path, num_points = args
     return farthest_point_indices(read_bin(path), num_points)
@@ -182,7 +182,8 @@ def _compute(paths: list[Path], num_points: int, workers: int | None, progress: 
     import torch
     from tqdm.auto import tqdm
 
-    from .tuples import default_workers, progress_enabled
+    from ..progress import progress_enabled
+    from .tuples import default_workers
 
     workers = default_workers() if workers is None else workers
     data = _Reduce(paths, num_points)
