@@ -19,13 +19,13 @@ _LAZY = {
     "build_model": "prbench.models",
     "build_loss": "prbench.losses",
     "average_recall": "prbench.evaluate",
-    "load_card": "prbench.cards",
-    "METHODS": "prbench.registry",
-    "BLOCKS": "prbench.registry",
-    "LOSSES": "prbench.registry",
-    "MINERS": "prbench.registry",
-    "DATASETS": "prbench.registry",
-    "TABLES": "prbench.registry",
+    "load_card": "prbench.catalog",
+    "METHODS": "prbench.catalog",
+    "BLOCKS": "prbench.catalog",
+    "LOSSES": "prbench.catalog",
+    "MINERS": "prbench.catalog",
+    "DATASETS": "prbench.catalog",
+    "TABLES": "prbench.catalog",
 }
 
 __all__ = ["__version__", *_LAZY]

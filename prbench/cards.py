@@ -10,27 +10,56 @@ A card kind may keep profiles in ``_profiles.yaml`` beside its cards: a mapping 
 its own under ``profiles: {<profile>: {...}}``. Resolution order: base(s) → card → kind-wide
 profile → card's profile → ``--set``. Overrides refuse unknown keys and wrong types, so a typo in
 ``--set train.epoch=3`` fails at once with the valid keys.
+
+This module reads files; which cards exist (the registries, the card folders, the plugins) and
+which profiles apply to a card is :mod:`prbench.catalog`, whose :func:`~prbench.catalog.load_card`
+resolves a card by name. :func:`register_cards` puts card files into a registry it is handed.
 """
 
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import yaml
 
-from .errors import CardError, UnknownNameError
+from .errors import CardError, PrbenchError, UnknownNameError
+from .registry import RegistryError
 
 __all__ = [
-    "Card", "load_yaml", "load_card_file", "load_card", "read_card_header", "deep_merge",
-    "apply_overrides", "parse_override", "profile_names", "get_path",
+    "Card", "CardRef", "Profile", "load_yaml", "load_card_file", "read_card_header", "read_profiles",
+    "resolve_card", "register_cards", "deep_merge", "apply_overrides", "parse_override", "get_path",
 ]
 
 NOT_INHERITED = ("name", "aliases")
 #: top-level keys of a profile that describe it rather than override the card
 PROFILE_META = ("summary", "description")
+
+#: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.cards import
+#: load_card`` is the path of the tests, of users' scripts and of prbench modules that are not to
+#: change now (data/, models.py, runner.py: models.py is part of the code version, so of the run ids).
+_MOVED_TO_CATALOG = ("load_card", "profile_names")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED_TO_CATALOG:
+        from . import catalog  # a re-export for the old path (above), resolved on first use
+
+        return getattr(catalog, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@dataclass(frozen=True)
+class CardRef:
+    """A card registered by file: the registry holds the path, :func:`resolve_card` loads it."""
+
+    path: Path
+
+    def __str__(self) -> str:
+        return str(self.path)
 
 
 def load_yaml(path: str | Path) -> Any:
@@ -120,6 +149,47 @@ def read_card_header(path: Path) -> tuple[str, list[str], dict]:
         aliases = [aliases]
     meta = {k: data[k] for k in ("title", "summary", "source") if k in data}
     return name, [str(a) for a in aliases], meta
+
+
+def register_cards(registry, paths: Any, source: str, *, first_wins: bool = False,
+                   warn: Callable[[str], None] | None = None) -> list[str]:
+    """Register card files into ``registry`` as :class:`CardRef` entries; returns the names.
+
+    ``paths``: a card file, a folder (its ``*.yaml``; files starting with ``_`` are bases, not
+    cards), a list of either, or a callable that gives them; a path that does not exist is an error.
+    ``first_wins`` (prbench's card folders, registered in search order): a name that is already
+    registered is skipped and a taken alias dropped, silently, so an earlier card root (``--cards``,
+    ``PRBENCH_CARDS``) wins. Otherwise (a plugin's cards) a taken name is refused: ``warn(message)``
+    when given (the existing card is kept), else :class:`~prbench.registry.RegistryError`.
+    """
+    if callable(paths):
+        paths = paths()
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    files: list[Path] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            files += sorted(f for f in p.glob("*.yaml") if not f.name.startswith("_"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise PrbenchError(f"{source}: card path {p} does not exist")
+    added = []
+    for f in files:
+        name, aliases, meta = read_card_header(f)
+        if first_wins:
+            if name in registry:
+                continue
+            aliases = [a for a in aliases if a not in registry]
+        try:
+            registry.register(name, CardRef(f.resolve()), aliases=aliases, source=source, meta=meta)
+            added.append(name)
+        except RegistryError as e:
+            if warn is None:
+                raise
+            warn(f"{source}: {e.message}; keeping the existing one")
+    return added
 
 
 # -- overrides ------------------------------------------------------------------------------------
@@ -239,61 +309,53 @@ class Card:
         return key in self.data
 
 
-def _profiles_file(path: Path, kind: str = "methods") -> Path:
-    """``_profiles.yaml`` beside the card, else the first one of the kind's card folders (so a
-    plugin's cards follow prbench's profiles)."""
-    own = path.parent / "_profiles.yaml"
-    if own.is_file():
-        return own
-    from .paths import card_dirs
+@dataclass(frozen=True)
+class Profile:
+    """One profile of a ``_profiles.yaml``: its layer (the overrides it applies to every card of
+    the kind) and its ``summary`` (not a card key)."""
 
-    for folder in card_dirs(kind):
-        if (folder / "_profiles.yaml").is_file():
-            return folder / "_profiles.yaml"
-    return own
+    name: str
+    layer: Any                      # the mapping as written (its meta keys are skipped when applied)
+    path: Path
+    summary: str = ""
 
 
-def profile_names(kind: str = "methods") -> list[str]:
-    """Profiles defined for a card kind (from the first ``_profiles.yaml`` found)."""
-    from .paths import card_dirs
+def read_profiles(path: str | Path) -> dict[str, Profile]:
+    """The profiles of a ``_profiles.yaml``, in the file's order."""
+    path = Path(path)
+    data = load_yaml(path) or {}
+    if not isinstance(data, dict):
+        raise CardError(f"{path} must hold a mapping from profile names to their settings")
+    out = {}
+    for name, layer in data.items():
+        meta = layer if isinstance(layer, dict) else {}
+        out[str(name)] = Profile(str(name), layer, path, str(meta.get("summary", "") or ""))
+    return out
 
-    for folder in card_dirs(kind):
-        f = folder / "_profiles.yaml"
-        if f.is_file():
-            data = load_yaml(f) or {}
-            return list(data)
-    return []
 
-
-def load_card(kind: str, name: str, *, profile: str | None = None,
-              overrides: Iterable[str] = ()) -> Card:
-    """Resolve a card by registry name: base chain, profile, then ``--set`` overrides."""
-    from .registry import CardRef, get_registry
-
-    reg = get_registry(kind)
-    entry = reg.entry(name)
-    ref = entry.obj
-    if not isinstance(ref, CardRef):
-        raise CardError(f"{reg.kind} {entry.name!r} is not a card (it comes from {entry.source})")
-    data = {"name": entry.name, "aliases": list(entry.aliases), **load_card_file(ref.path)}
-    data["name"], data["aliases"] = entry.name, list(entry.aliases)
+def resolve_card(kind: str, name: str, aliases: Iterable[str], path: Path, *, profile: str | None = None,
+                 profiles: Mapping[str, Profile] | None = None, overrides: Iterable[str] = ()) -> Card:
+    """The card ``path`` resolved: base chain, profile, then ``--set`` overrides. ``kind`` (the
+    registry's, e.g. ``method``), ``name`` and ``aliases`` are the registered ones; ``profiles``
+    are the kind-wide profiles that apply to this card (a card's own ``profiles:`` add to them)."""
+    data = {"name": name, "aliases": list(aliases), **load_card_file(path)}
+    data["name"], data["aliases"] = name, list(aliases)
     own_profiles = data.pop("profiles", None) or {}
     if profile is not None:
-        from .registry import REGISTRIES
-
-        kind_key = next((k for k, r in REGISTRIES.items() if r is reg), "methods")
-        pfile = _profiles_file(ref.path, kind_key if kind_key in ("methods", "datasets", "tables") else "methods")
-        kind_profiles = (load_yaml(pfile) or {}) if pfile.is_file() else {}
+        kind_profiles = dict(profiles or {})
         valid = list(kind_profiles) or list(own_profiles)
         if profile not in valid:
             raise UnknownNameError("profile", profile, valid)
-        for layer, src in ((kind_profiles.get(profile), pfile), (own_profiles.get(profile), ref.path)):
+        kind_profile = kind_profiles.get(profile)
+        layers = ((kind_profile.layer if kind_profile else None, kind_profile.path if kind_profile else None),
+                  (own_profiles.get(profile), path))
+        for layer, src in layers:
             if layer:
                 if not isinstance(layer, dict):
                     raise CardError(f"{src}: profile {profile!r} must be a mapping")
                 data = _apply_layer(data, layer, f"profile {profile!r} in {src}")
-    data = apply_overrides(data, list(overrides), what=f"{reg.kind} card {entry.name!r}")
-    return Card(reg.kind, entry.name, ref.path, data, profile, list(overrides))
+    data = apply_overrides(data, list(overrides), what=f"{kind} card {name!r}")
+    return Card(kind, name, path, data, profile, list(overrides))
 
 
 def _apply_layer(data: dict, layer: Mapping, what: str) -> dict:

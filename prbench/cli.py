@@ -176,9 +176,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     saved_logging = setup_logging(args.verbose, args.quiet)
     try:
+        from .catalog import rescan_cards
         from .paths import add_card_root
         from .plugins import import_plugin_modules
-        from .registry import rescan_cards
 
         for d in args.cards:
             add_card_root(d)
@@ -201,8 +201,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         restore_logging(saved_logging)
         if args.cards:
+            from .catalog import rescan_cards
             from .paths import remove_card_root
-            from .registry import rescan_cards
 
             for d in args.cards:
                 remove_card_root(d)

@@ -1,33 +1,50 @@
-"""Named registries: methods, blocks, losses, miners, datasets, tables.
+"""Named registries, and the context in which a plugin registers (the mmengine pattern).
 
 One :class:`Registry` per kind. ``register`` works as a decorator and as a call, takes aliases,
-and refuses a duplicate name, saying where the first one came from (the mmengine pattern). Names
-are matched case-insensitively with ``-`` and ``_`` treated alike, so ``SOE-Net``, ``soe_net`` and
-``soe-net`` are one name. Built-ins register lazily on first lookup, so ``import prbench`` and
-``prbench --help`` stay light (no torch import). An unknown name raises
+and refuses a duplicate name, saying where the first one came from. Names are matched
+case-insensitively with ``-`` and ``_`` treated alike, so ``SOE-Net``, ``soe_net`` and ``soe-net``
+are one name. A registry loads its built-ins lazily on first lookup (a list of modules to import,
+or a function that registers them), then its plugins (a function it is given), so ``import
+prbench`` and ``prbench --help`` stay light (no torch import). An unknown name raises
 :class:`~prbench.errors.UnknownNameError` with the valid choices and a close match.
 
-Code kinds (blocks, losses, miners) register Python objects; card kinds (methods, datasets, tables)
-register :class:`CardRef` entries, one per YAML file found in the card folders.
+This module knows only registries: which registries prbench has and what fills them (the card
+folders, the built-in modules, the plugins' entry points) is :mod:`prbench.catalog`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import fnmatch
 import importlib
 import inspect
 import re
+import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 from .errors import PrbenchError, UnknownNameError
 
 __all__ = [
-    "Registry", "Entry", "CardRef", "RegistryError",
-    "METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES", "REGISTRIES", "get_registry",
+    "Registry", "Entry", "RegistryError", "PluginWarning", "registering_as", "current_plugin",
     "natural_key",
 ]
+
+#: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.registry import
+#: BLOCKS, LOSSES, ...`` is the public path of plugins (examples/plugin, docs/plugins.md) and of
+#: prbench's own modules whose source is part of the code version (nn/, losses.py, mining.py,
+#: models.py, weights.py: changing a byte of them changes every run id) or that are being changed
+#: elsewhere (data/, runner.py). Everything else imports them from prbench.catalog.
+_MOVED_TO_CATALOG = ("METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED_TO_CATALOG:
+        from . import catalog  # a re-export for the old path (above), resolved on first use
+
+        return getattr(catalog, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class RegistryError(PrbenchError):
@@ -43,14 +60,30 @@ def natural_key(s: str) -> list:
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
 
 
-@dataclass(frozen=True)
-class CardRef:
-    """A card registered by file: the registry holds the path, :mod:`prbench.cards` loads it."""
+class PluginWarning(UserWarning):
+    """A plugin that could not be loaded, or a name it could not take."""
 
-    path: Path
 
-    def __str__(self) -> str:
-        return str(self.path)
+# -- the plugin being loaded ------------------------------------------------------------------------
+
+_current: contextvars.ContextVar[str | None] = contextvars.ContextVar("prbench_plugin", default=None)
+
+
+def current_plugin() -> str | None:
+    """The plugin being loaded right now (registrations made under it are plugin registrations)."""
+    return _current.get()
+
+
+@contextlib.contextmanager
+def registering_as(source: str) -> Iterator[None]:
+    """Registrations made inside come from the plugin ``source``: they load the registry's
+    built-ins first (so a plugin never shadows one), a taken name warns instead of failing, and
+    ``source`` is where ``prbench list`` says they come from."""
+    token = _current.set(source)
+    try:
+        yield
+    finally:
+        _current.reset(token)
 
 
 @dataclass
@@ -63,12 +96,12 @@ class Entry:
 
 
 def _describe_origin(obj: Any) -> str:
-    if isinstance(obj, CardRef):
-        return str(obj.path)
     mod = getattr(obj, "__module__", None)
     qual = getattr(obj, "__qualname__", None)
     if mod and qual:
         return f"{mod}.{qual}"
+    if type(obj).__str__ is not object.__str__:   # an object that says what it is (a card: its file)
+        return str(obj)
     return repr(obj)
 
 
@@ -76,9 +109,12 @@ class Registry:
     """A named collection of objects of one kind."""
 
     def __init__(self, kind: str, *, builtins: Iterable[str] | Callable[["Registry"], None] = (),
-                 hint: str | None = None):
+                 plugins: Callable[["Registry"], None] | None = None, hint: str | None = None):
+        """``builtins``: modules whose import registers the built-ins, or a function that registers
+        them; ``plugins``: a function that registers the plugins, called right after the built-ins."""
         self.kind = kind
         self._builtins = builtins
+        self._plugins = plugins
         self._entries: dict[str, Entry] = {}
         self._keys: dict[str, str] = {}  # normalised name or alias -> canonical name
         self._loading = False
@@ -104,8 +140,6 @@ class Registry:
         canonical = str(name) if name is not None else getattr(obj, "__name__", None)
         if not canonical:
             raise RegistryError(f"cannot register {obj!r} in {self.kind}: no name given")
-        from .plugins import current_plugin
-
         plugin = current_plugin()
         if plugin is not None and str(getattr(obj, "__module__", "")).startswith("prbench."):
             plugin = None  # a built-in module imported by a plugin registers as a built-in
@@ -119,10 +153,6 @@ class Registry:
             if k in self._keys:
                 first = self._entries[self._keys[k]]
                 if plugin is not None and not self._loading:
-                    import warnings
-
-                    from .plugins import PluginWarning
-
                     warnings.warn(f"{plugin}: {self.kind} {key!r} is already registered (from "
                                   f"{first.source}); keeping it and ignoring the plugin's",
                                   PluginWarning, stacklevel=2)
@@ -160,9 +190,18 @@ class Registry:
         finally:
             self._loading = False
         self._loaded = True  # before plugins, which may register into this registry
-        from . import plugins  # late import: plugins import the registries
+        if self._plugins is not None:
+            self._plugins(self)
 
-        plugins.load_plugins(self)
+    def reset(self) -> None:
+        """Forget what was loaded (the built-ins, the plugins and whatever registered since), so
+        that the next lookup loads them again: card folders added or removed within one process.
+        A registry that has not loaded yet is left as it is."""
+        if not self._loaded:
+            return
+        self._entries.clear()
+        self._keys.clear()
+        self._loaded = False
 
     # -- lookup -------------------------------------------------------------------------------
     def canonical(self, name: str) -> str:
@@ -251,60 +290,3 @@ def _caller_module() -> str:
         if mod and not mod.startswith("prbench.registry"):
             return mod
     return "unknown"
-
-
-def _card_loader(kind: str) -> Callable[[Registry], None]:
-    """Register every ``*.yaml`` card of ``kind`` (files starting with ``_`` are bases)."""
-
-    def load(reg: Registry) -> None:
-        from .cards import read_card_header
-        from .paths import card_dirs
-
-        for folder in card_dirs(kind):
-            for path in sorted(folder.glob("*.yaml")):
-                if path.name.startswith("_"):
-                    continue
-                name, aliases, meta = read_card_header(path)
-                if name in reg:  # an earlier card root (--cards, PRBENCH_CARDS) wins
-                    continue
-                reg.register(name, CardRef(path), aliases=[a for a in aliases if a not in reg],
-                             source=str(folder), meta=meta)
-
-    return load
-
-
-METHODS = Registry("method", builtins=_card_loader("methods"),
-                   hint="add a method with a card in methods/ (or a plugin, docs/plugins.md)")
-DATASETS = Registry("dataset", builtins=_card_loader("datasets"),
-                    hint="add a dataset with a card in datasets/ (or a plugin, docs/plugins.md)")
-TABLES = Registry("table", builtins=_card_loader("tables"),
-                  hint="add a table with a spec in results/specs/ (or a plugin, docs/plugins.md)")
-BLOCKS = Registry("block", builtins=["prbench.nn"])
-LOSSES = Registry("loss", builtins=["prbench.losses"])
-MINERS = Registry("miner", builtins=["prbench.mining"])
-
-REGISTRIES: dict[str, Registry] = {
-    "methods": METHODS,
-    "blocks": BLOCKS,
-    "losses": LOSSES,
-    "miners": MINERS,
-    "datasets": DATASETS,
-    "tables": TABLES,
-}
-
-
-def rescan_cards() -> None:
-    """Forget the registered cards (methods, datasets, tables) so that the next lookup scans the
-    card folders again: after ``--cards`` adds or removes a folder within one process."""
-    for reg in (METHODS, DATASETS, TABLES):
-        if reg._loaded:
-            reg._entries.clear()
-            reg._keys.clear()
-            reg._loaded = False
-
-
-def get_registry(kind: str) -> Registry:
-    key = kind if kind in REGISTRIES else kind + "s"
-    if key not in REGISTRIES:
-        raise UnknownNameError("registry", kind, REGISTRIES)
-    return REGISTRIES[key]

@@ -233,8 +233,8 @@ def released_cells(folder: Path) -> dict[str, Cell]:
 
 def method_source(method: str) -> str:
     """``built-in`` for a card of prbench's own folders, else where the plugin registered it."""
+    from .catalog import METHODS
     from .paths import card_dirs
-    from .registry import METHODS
 
     src = METHODS.entry(method).source
     own = {str(p) for p in card_dirs("methods")}

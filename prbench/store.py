@@ -45,7 +45,7 @@ log = logging.getLogger("prbench.store")
 #: covers, and the TensorFlow import, whose output the weights hash covers); every other module,
 #: including one added or moved later, is part of the code version (and so of the run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
-                   "paths.py", "plugins.py", "registry.py", "cards.py", "errors.py", "io.py", "tfbundle.py",
+                   "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "io.py", "tfbundle.py",
                    "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic", "_cards")
 
 

@@ -91,7 +91,7 @@ def spec_from_card(data: dict) -> TableSpec:
 
 
 def load_spec(name: str) -> TableSpec:
-    from .cards import load_card
+    from .catalog import load_card
 
     return spec_from_card(load_card("tables", name).data)
 
@@ -257,7 +257,7 @@ def experiments(spec: TableSpec, profile: str, seeds: Sequence[int],
     (``--set``) apply to every cell after the variant's own. ``weights``: {(method, protocol or
     None): weights file}: a variant that is the method as published (no overrides of its own) is
     then evaluated with those weights instead of trained (one experiment, no seeds)."""
-    from .registry import METHODS
+    from .catalog import METHODS
     from .runner import experiment
 
     out: dict[Variant, list] = {}

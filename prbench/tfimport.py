@@ -208,8 +208,7 @@ def structure(names: list[str]) -> dict:
 
 def methods_of_structure(found: Mapping) -> list[str]:
     """The registered methods whose network has the backbone and attention ``found``."""
-    from .cards import load_card
-    from .registry import METHODS
+    from .catalog import METHODS, load_card
     from .weights import network_structure
 
     out = []
@@ -268,9 +267,8 @@ def map_checkpoint(tensors: Mapping[str, np.ndarray], method: str, *, where: str
     network built with the widths the shapes show. Returns (state dict of torch tensors, report)."""
     import torch
 
-    from .cards import load_card
+    from .catalog import METHODS, load_card
     from .models import build_model
-    from .registry import METHODS
     from .weights import infer_widths, network_structure, width_overrides
 
     method = METHODS.canonical(method)

@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from prbench.cards import apply_overrides, load_card, load_card_file, parse_override
+from prbench.cards import apply_overrides, load_card_file, parse_override
 from prbench.errors import CardError, UnknownNameError
 
 
@@ -75,37 +75,40 @@ def test_overrides_coerce_and_refuse():
         apply_overrides(card, ["train.lr.x=1"])
 
 
+def prbench_cards_catalog():
+    """A catalog of prbench's method cards and profiles (as the card roots are now), no plugins."""
+    from prbench.catalog import PRBENCH_BUILTINS, Catalog
+
+    return Catalog({k: PRBENCH_BUILTINS[k] for k in ("methods", "profiles")}, entry_points=lambda group: ())
+
+
 def test_profiles_and_overrides_on_a_registered_card(tmp_path, monkeypatch):
     root = tmp_path / "cards"
     write(root / "methods" / "_profiles.yaml", {"paper": {}, "cpu": {"train": {"epochs": 2}}})
     write(root / "methods" / "toy.yaml", {"name": "toy", "aliases": ["toy-net"],
                                           "train": {"epochs": 20, "lr": 5e-5},
                                           "profiles": {"cpu": {"train": {"lr": 1e-3}}}})
-    import prbench.registry as R
-
     monkeypatch.setenv("PRBENCH_CARDS", str(root))
-    fresh = R.Registry("method", builtins=R._card_loader("methods"))
-    monkeypatch.setitem(R.REGISTRIES, "methods", fresh)
-    assert load_card("methods", "toy-net").data["train"] == {"epochs": 20, "lr": 5e-5}
-    c = load_card("methods", "toy", profile="cpu", overrides=["train.epochs=1"])
+    catalog = prbench_cards_catalog()
+    assert catalog.load_card("methods", "toy-net").data["train"] == {"epochs": 20, "lr": 5e-5}
+    c = catalog.load_card("methods", "toy", profile="cpu", overrides=["train.epochs=1"])
     assert c.data["train"] == {"epochs": 1, "lr": 1e-3}
     assert "profiles" not in c.data
+    assert sorted(catalog.profile_names()) == ["cpu", "paper"]      # the first card root's _profiles.yaml
     with pytest.raises(UnknownNameError, match="unknown profile 'cpuu'"):
-        load_card("methods", "toy", profile="cpuu")
+        catalog.load_card("methods", "toy", profile="cpuu")
 
 
-def test_prbench_base_and_kind_profiles_for_cards_outside_the_card_folders(tmp_path, monkeypatch):
+def test_prbench_base_and_kind_profiles_for_cards_outside_the_card_folders(tmp_path):
     """A plugin's card inherits prbench's own base card and follows prbench's profiles."""
-    import prbench.registry as R
-    from prbench.plugins import register_cards
+    from prbench.cards import register_cards
 
-    fresh = R.Registry("method", builtins=R._card_loader("methods"))
-    monkeypatch.setitem(R.REGISTRIES, "methods", fresh)
+    catalog = prbench_cards_catalog()
     card = write(tmp_path / "plugin_cards" / "pn_gem.yaml",
                  {"name": "pn_gem", "base": "prbench:methods/_base.yaml",
                   "model": {"aggregator": {"name": "gem"}}})
-    register_cards("methods", card.parent, source="plugin test")
-    c = load_card("methods", "pn_gem", profile="smoke")
+    register_cards(catalog.methods, card.parent, source="plugin test")
+    c = catalog.load_card("methods", "pn_gem", profile="smoke")
     assert c.data["model"]["aggregator"] == {"name": "gem"}
     assert "train" in c.data and "epochs" in c.data["train"]  # inherited from methods/_base.yaml
     smoke = load_yaml_profiles("smoke")

@@ -8,45 +8,44 @@ from importlib import metadata
 import pytest
 
 import prbench.plugins as plugins
-import prbench.registry as R
+from prbench.catalog import Catalog, card_folders
 from prbench.errors import PrbenchError
 
 
 @pytest.fixture
 def fresh(monkeypatch, tmp_path):
-    """Fresh registries and a fake entry-point table; a plugin package importable from tmp_path."""
+    """A catalog of its own (the real method cards, one built-in loss, no blocks) with a fake
+    entry-point table; a plugin package importable from tmp_path that registers into it."""
     table: dict[str, list] = {}
-    monkeypatch.setattr(plugins, "_entry_points", lambda group: tuple(table.get(group, ())))
-    monkeypatch.setattr(plugins, "_modules_loaded", False)
     monkeypatch.delenv("PRBENCH_DISABLE_PLUGINS", raising=False)
-    regs = {}
-    for kind in ("methods", "losses", "blocks"):
-        builtins = R._card_loader("methods") if kind == "methods" else (lambda reg: reg.register("triplet", object(), aliases=["trip"]))
-        if kind == "blocks":
-            builtins = ()
-        regs[kind] = R.Registry(kind[:-1], builtins=builtins)
-        monkeypatch.setitem(R.REGISTRIES, kind, regs[kind])
+    catalog = Catalog({"methods": card_folders("methods"),
+                       "losses": lambda reg: reg.register("triplet", object(), aliases=["trip"])},
+                      entry_points=lambda group: tuple(table.get(group, ())))
     monkeypatch.syspath_prepend(str(tmp_path))
     pkg = tmp_path / "toy_plugin"
     pkg.mkdir()
     (pkg / "__init__.py").write_text(textwrap.dedent("""
         from pathlib import Path
         CARDS = Path(__file__).parent / "cards"
+        CATALOG = None          # the catalog to register into: the test's, set by the fixture
         def batch_hard(q, p, n, o):
             '''Batch-hard triplet (toy).'''
             return 0.0
     """))
     (pkg / "register.py").write_text(textwrap.dedent("""
-        import prbench.registry as R
-        @R.REGISTRIES["losses"].register("toy_loss", aliases=["toy"])
+        from toy_plugin import CATALOG
+        @CATALOG.losses.register("toy_loss", aliases=["toy"])
         def toy_loss(q, p, n, o):
             return 1.0
-        R.REGISTRIES["losses"].register("triplet", toy_loss)   # a duplicate of a built-in
+        CATALOG.losses.register("triplet", toy_loss)   # a duplicate of a built-in
     """))
     (pkg / "broken.py").write_text("raise RuntimeError('boom at import')\n")
     (pkg / "cards").mkdir()
     (pkg / "cards" / "pn_gem.yaml").write_text("name: pn_gem\naliases: [pn-gem]\ntitle: PointNet GeM\n")
-    yield table, regs
+    import toy_plugin
+
+    toy_plugin.CATALOG = catalog
+    yield table, catalog.registries
     for m in [m for m in sys.modules if m.startswith("toy_plugin")]:
         del sys.modules[m]
 
@@ -105,5 +104,15 @@ def test_plugin_option_imports_a_module_strictly(fresh):
 
 def test_discovery_is_cached():
     plugins.reset_cache()
-    a = plugins._entry_points("prbench.methods")
-    assert plugins._entry_points("prbench.methods") is a
+    a = plugins.entry_points("prbench.methods")
+    assert plugins.entry_points("prbench.methods") is a
+
+
+def test_the_plugin_modules_are_imported_once_per_catalog(fresh):
+    table, regs = fresh
+    table["prbench.plugins"] = [ep("toy", "toy_plugin.register", "prbench.plugins")]
+    with pytest.warns(plugins.PluginWarning, match="'triplet' is already registered"):
+        assert "toy_loss" in regs["losses"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", plugins.PluginWarning)    # a second import would warn again
+        assert "pn_vlad" in regs["methods"] and "toy_loss" in regs["losses"]

@@ -106,3 +106,40 @@ def test_import_prbench_does_not_import_torch():
     code = "import prbench, prbench.cli, prbench.registry, prbench.cards; import sys; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_old_import_paths_name_the_catalog():
+    """``from prbench.registry import BLOCKS`` (plugins, docs) and ``from prbench.cards import
+    load_card`` keep working: they are the catalog's."""
+    import prbench
+    import prbench.cards
+    import prbench.catalog as catalog
+    import prbench.registry
+
+    for name in ("METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES"):
+        assert getattr(prbench.registry, name) is getattr(catalog, name) is getattr(prbench, name)
+    assert prbench.cards.load_card == catalog.load_card == prbench.load_card
+    assert prbench.cards.profile_names() == catalog.profile_names()
+    with pytest.raises(AttributeError):
+        prbench.registry.get_registry
+
+
+def test_registry_cards_plugins_catalog_import_in_layers():
+    """registry -> cards -> plugins -> catalog: each imports only the ones before it (and the
+    registry nothing of prbench but its errors), apart from the re-exports of moved names."""
+    import ast
+    from pathlib import Path
+
+    import prbench
+
+    layers = ["errors", "paths", "registry", "cards", "plugins", "catalog"]
+    pkg = Path(prbench.__file__).resolve().parent
+    for i, mod in enumerate(layers):
+        tree = ast.parse((pkg / f"{mod}.py").read_text())
+        reexport = {id(n) for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == "__getattr__"
+                    for n in ast.walk(f)}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 1 and id(node) not in reexport:
+                targets = [node.module.split(".")[0]] if node.module else [a.name for a in node.names]
+                for t in targets:
+                    assert t not in layers[i:], f"prbench/{mod}.py imports {t} (line {node.lineno})"

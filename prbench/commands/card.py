@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cards import load_card
+    from ..catalog import load_card
     from .listing import _kind
 
     kind = _kind(args.kind)

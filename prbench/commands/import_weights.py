@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..registry import METHODS
+    from ..catalog import METHODS
     from ..tfimport import import_checkpoint
     from ..weights import check_output
 

@@ -35,7 +35,7 @@ def _kind(name: str) -> str:
 
 
 def _rows_datasets(entries):
-    from ..cards import load_card
+    from ..catalog import load_card
 
     rows = []
     for e in entries:
@@ -47,7 +47,7 @@ def _rows_datasets(entries):
 
 
 def _rows_methods(entries):
-    from ..cards import load_card
+    from ..catalog import load_card
     from ..models import count_parameters
 
     rows = []
@@ -61,7 +61,7 @@ def _rows_methods(entries):
 
 
 def _rows_tables(entries):
-    from ..cards import load_card
+    from ..catalog import load_card
 
     rows = []
     for e in entries:
@@ -90,19 +90,14 @@ def _rows_code(entries):
 def run(args: argparse.Namespace) -> int:
     kind = _kind(args.kind)
     if kind == "profiles":
-        from ..cards import load_yaml
-        from ..paths import card_dirs
+        from ..catalog import profile_list, profiles_file
 
-        for folder in card_dirs("methods"):
-            f = folder / "_profiles.yaml"
-            if f.is_file():
-                data = load_yaml(f) or {}
-                rows = [[k, (v or {}).get("summary", "") if isinstance(v, dict) else ""] for k, v in data.items()]
-                print(tabulate(rows, headers=["profile", "summary"]))
-                return 0
-        print("no profiles defined")
+        if profiles_file() is None:
+            print("no profiles defined")
+            return 0
+        print(tabulate([[p.name, p.summary] for p in profile_list()], headers=["profile", "summary"]))
         return 0
-    from ..registry import get_registry
+    from ..catalog import get_registry
 
     reg = get_registry(kind)
     pats = args.patterns or None

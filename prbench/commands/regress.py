@@ -53,11 +53,11 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from ..catalog import METHODS
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
     from ..regress import (DATASET, Cell, compare, format_outcomes, method_source, read_reference,
                            released_cells, released_dir, write_reference)
-    from ..registry import METHODS
     from ..runner import Runner, experiment
     from ..store import code_version
 

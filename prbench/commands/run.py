@@ -138,9 +138,9 @@ def parse_weights(items, methods=None, *, protocols: bool = False) -> dict:
     (method, protocol): FILE}, every name resolved and every file checked to exist."""
     from pathlib import Path
 
+    from ..catalog import METHODS
     from ..data.sources import protocol as get_protocol
     from ..errors import PrbenchError, UnknownNameError
-    from ..registry import METHODS
 
     out: dict = {}
     for item in items:
@@ -203,9 +203,9 @@ def format_plan(planned) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..catalog import DATASETS, METHODS
     from ..data.sources import dataset_names, protocol as get_protocol
     from ..errors import PrbenchError
-    from ..registry import DATASETS, METHODS
     from ..runner import Row, Runner, experiment, summary_table
 
     # every name first, before any work

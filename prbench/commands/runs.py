@@ -116,9 +116,9 @@ def resume_command(r, results: str | None) -> str:
 def run(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
+    from ..catalog import METHODS
     from ..errors import PrbenchError, UnknownNameError
     from ..paths import default_results_dir
-    from ..registry import METHODS
     from ..store import RunStore, code_version
 
     store = RunStore(args.results or default_results_dir())

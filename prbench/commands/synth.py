@@ -65,7 +65,7 @@ def summary_rows(root) -> list[list]:
     """Per set: runs, training and test submaps, queries (test submaps in the card's boxes)."""
     import numpy as np
 
-    from ..cards import load_card
+    from ..catalog import load_card
     from ..data.synthetic import SETS
     from ..data.synthetic.preview import read_test_locations
 

@@ -46,10 +46,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..catalog import TABLES
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
     from ..io import atomic_write_text
-    from ..registry import TABLES
     from ..runner import Runner
     from ..store import code_version, run_id_of
     from ..tables import (caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure,
