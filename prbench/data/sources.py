@@ -11,11 +11,10 @@ from pathlib import Path
 from typing import Iterable
 
 from ..errors import CardError, UnknownNameError
+from .synthetic.knobs import SIZES
 
 log = logging.getLogger("prbench.data")
 _logged: set[tuple[str, str]] = set()  # each real -> synthetic mapping is said once
-
-SIZES = ("smoke", "cpu", "full")
 
 
 @dataclass(frozen=True)
