@@ -8,11 +8,21 @@
 # queries per epoch, negatives per tuple, the learning rate, the rotation augmentation, the mining
 # cadence and the validation batches. It never removes or swaps a block, a loss or the schedule's
 # form. A card adds what differs for its backbone under `profiles:` (methods/_point_oe.yaml).
+#
+# Besides the overrides, each profile says (keys that describe it; they never enter a card):
+#   summary         one line for `prbench list profiles`
+#   synthetic_size  the synthetic tree (smoke, cpu or full) that --synthetic uses when no tree is named
+#   cpu_threads     torch's CPU threads without --threads or PRBENCH_THREADS (absent: torch's choice,
+#                   one per core); the small ops of the reduced profiles run fastest on one
+#                   (results/performance.md, "Threads"), and the count is part of a CPU run's identity
 paper:
   summary: the method cards as published (4096 points, 1024-d local features, K = 64, D = 256, 20 epochs)
+  synthetic_size: full
 
 cpu:
   summary: about ten minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, 1,024 tuples per run)
+  synthetic_size: cpu
+  cpu_threads: 1
   # Measured on synth-oxford (cpu size, seed 0; results/README.md): at this budget the rotation
   # augmentation of the SOE-Net/PCAN recipe (U(-90, 90) deg per cloud) keeps every network that
   # uses it below its untrained start (PN_VLAD-S 26.7 with it against 31.5 untrained, 40.0
@@ -33,6 +43,8 @@ cpu:
 
 smoke:
   summary: seconds per method on the smoke tree, for tests (not a result)
+  synthetic_size: smoke
+  cpu_threads: 1
   model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
   train:
     epochs: 3
@@ -47,6 +59,8 @@ smoke:
 
 regress:
   summary: the recall regression check (prbench regress, CI) on the smoke tree; long enough that training moves every method's recall of the places it trained on
+  synthetic_size: smoke
+  cpu_threads: 1
   # the smoke sizes, 8 epochs of 24 queries (192 steps): a deliberately broken loss then drops
   # every method's recall of its training places (the "fit" metric of prbench regress) far below
   # what the working loss reaches (tests/test_regress.py); the test-set recall alone cannot show

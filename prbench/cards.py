@@ -36,7 +36,7 @@ __all__ = [
 
 NOT_INHERITED = ("name", "aliases")
 #: top-level keys of a profile that describe it rather than override the card
-PROFILE_META = ("summary", "description")
+PROFILE_META = ("summary", "description", "synthetic_size", "cpu_threads")
 
 #: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.cards import
 #: load_card`` is the path of the tests, of users' scripts and of prbench modules that are not to
@@ -312,12 +312,16 @@ class Card:
 @dataclass(frozen=True)
 class Profile:
     """One profile of a ``_profiles.yaml``: its layer (the overrides it applies to every card of
-    the kind) and its ``summary`` (not a card key)."""
+    the kind) and what describes it: ``summary``, ``synthetic_size`` (the synthetic tree a run
+    at this profile uses when ``--synthetic`` names none) and ``cpu_threads`` (torch's CPU threads
+    when ``--threads`` is not given; none: torch's choice). These are not card keys."""
 
     name: str
     layer: Any                      # the mapping as written (its meta keys are skipped when applied)
     path: Path
     summary: str = ""
+    synthetic_size: str | None = None
+    cpu_threads: int | None = None
 
 
 def read_profiles(path: str | Path) -> dict[str, Profile]:
@@ -329,7 +333,12 @@ def read_profiles(path: str | Path) -> dict[str, Profile]:
     out = {}
     for name, layer in data.items():
         meta = layer if isinstance(layer, dict) else {}
-        out[str(name)] = Profile(str(name), layer, path, str(meta.get("summary", "") or ""))
+        threads = meta.get("cpu_threads")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise CardError(f"{path}: profile {name!r}: cpu_threads must be a whole number >= 1, not {threads!r}")
+        size = meta.get("synthetic_size")
+        out[str(name)] = Profile(str(name), layer, path, str(meta.get("summary", "") or ""),
+                                 None if size is None else str(size), threads)
     return out
 
 

@@ -26,9 +26,8 @@ from .store import (STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, 
 
 log = logging.getLogger("prbench.run")
 
-#: the synthetic tree that goes with each profile when --synthetic names no tree
-PROFILE_SYNTHETIC_SIZE = {"smoke": "smoke", "regress": "smoke", "cpu": "cpu", "paper": "full"}
-PROFILES = tuple(PROFILE_SYNTHETIC_SIZE)
+# The profiles (their names, the synthetic tree and the CPU threads of each) are the catalog's,
+# read from methods/_profiles.yaml: prbench.catalog.profile(name), profile_names().
 
 
 def default_profile(device: str | None = "auto") -> tuple[str, str]:

@@ -120,3 +120,25 @@ def load_yaml_profiles(name):
     from prbench.paths import card_dirs
 
     return load_yaml(card_dirs("methods")[0] / "_profiles.yaml")[name]
+
+
+def test_profiles_are_one_registry_read_from_the_profiles_file():
+    """The profiles, their synthetic tree and their CPU threads come from methods/_profiles.yaml;
+    what describes a profile never enters a card."""
+    from prbench.catalog import PROFILES, load_card, profile, profile_names
+    from prbench.data.sources import SIZES
+    from prbench.data.synthetic.knobs import SIZES as KNOB_SIZES
+
+    assert profile_names() == ["paper", "cpu", "smoke", "regress"]          # the file's order
+    assert set(PROFILES.names()) == set(profile_names())
+    assert {n: profile(n).synthetic_size for n in profile_names()} == {
+        "paper": "full", "cpu": "cpu", "smoke": "smoke", "regress": "smoke"}
+    assert {n: profile(n).cpu_threads for n in profile_names()} == {"paper": None, "cpu": 1, "smoke": 1, "regress": 1}
+    assert SIZES is KNOB_SIZES and {profile(n).synthetic_size for n in profile_names()} <= set(SIZES)
+    for name in profile_names():
+        data = load_card("methods", "pn_vlad", profile=name).data
+        assert not {"synthetic_size", "cpu_threads"} & set(data)
+    with pytest.raises(UnknownNameError, match="did you mean 'smoke'"):
+        profile("smok")
+    with pytest.raises(UnknownNameError):
+        profile("Smoke")                   # exact: the profile's name is part of the run identity

@@ -156,3 +156,19 @@ def test_a_corrupt_evaluation_bin_fails_before_any_training(synthetic_smoke_root
                        "--profile", "smoke", "--results", str(tmp_path / "results")], capsys)
     assert rc == 2 and bad.name in err and "wrong size" in err and "Traceback" not in err
     assert not list((tmp_path / "results").glob("runs/*/*/*")), "a run was started before the data was checked"
+
+
+def test_the_synthetic_tree_follows_the_profile(monkeypatch):
+    """run, train, tables and regress take the tree of the profile's synthetic_size
+    (methods/_profiles.yaml) when --synthetic names none."""
+    import argparse
+
+    import prbench.data.sources as sources
+    from prbench.commands._common import resolve_data
+
+    sizes = []
+    monkeypatch.setattr(sources, "resolve_source",
+                        lambda root, synthetic, size: sizes.append(size) or sources.Source(Path("x"), synthetic, size))
+    for profile in ("paper", "cpu", "smoke", "regress"):
+        resolve_data(argparse.Namespace(data_root=None, synthetic=True), profile)
+    assert sizes == ["full", "cpu", "smoke", "smoke"]

@@ -7,7 +7,8 @@ import logging
 import os
 import time
 
-from .run import add_data_arguments, apply_threads, open_store, resolve_data, resolve_profile
+from ._common import (add_data_arguments, add_overrides_argument, add_profile_argument, apply_threads, open_store,
+                      resolve_data, resolve_profile)
 
 HELP = "check recall against the stored reference (non-zero exit when a cell drops or goes missing)"
 DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare them with the reference CSV:
@@ -32,16 +33,16 @@ log = logging.getLogger("prbench.regress")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..regress import DEFAULT_TOLERANCE
 
-    p.add_argument("--profile", default="regress",
-                   help="regress, smoke, cpu or paper (default regress: long enough that training moves every method)")
+    add_profile_argument(p, default="regress",
+                         help="regress, smoke, cpu or paper (default regress: long enough that training moves every "
+                              "method)")
     p.add_argument("--reference", default=None, metavar="CSV",
                    help="the reference (default: <results>/reference/<profile>.csv)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="POINTS",
                    help=f"AR points a cell may drop (default {DEFAULT_TOLERANCE:g}, measured over seeds)")
     p.add_argument("--update", action="store_true", help="rewrite the reference with what is measured now")
     p.add_argument("--methods", default=None, help="only these methods (default: every registered method)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a card key for every method (e.g. to check that a broken one is caught)")
+    add_overrides_argument(p, "override a card key for every method (e.g. to check that a broken one is caught)")
     p.add_argument("--released", default=None, metavar="DIR",
                    help="released descriptors folder (default: tests/data/released-descriptors of the "
                         "checkout, else $PRBENCH_SHARED/data/released-descriptors)")

@@ -6,6 +6,10 @@ import argparse
 import logging
 import time
 
+from ._common import (add_data_arguments, add_dry_run_argument, add_loss_argument, add_overrides_argument,
+                      add_profile_argument, add_protocol_argument, add_seeds_argument, add_weights_argument,
+                      apply_threads, format_plan, open_store, parse_weights, resolve_data, resolve_profile)
+
 HELP = "train (or reuse) methods, evaluate them on datasets, print AR@1% and AR@1"
 DESCRIPTION = """Train each method on the protocol's training sets, or reuse the finished run with the
 same resolved card, data and code version (an unfinished one resumes from its last checkpoint);
@@ -23,148 +27,22 @@ examples:
 log = logging.getLogger("prbench.run")
 
 
-def add_data_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("data")
-    g.add_argument("--synthetic", action="store_true",
-                   help="run on the synthetic stand-in (generated on first use; the size follows the "
-                        "profile: smoke, cpu, or full for paper); real names map to their twins")
-    g.add_argument("--data-root", default=None, metavar="ROOT",
-                   help="the real benchmark_datasets folder (default: $PRBENCH_DATA_ROOT, then the data "
-                        "home); with --synthetic, a tree written by prbench synth")
-    g.add_argument("--results", default=None, metavar="DIR",
-                   help="results folder holding the run store (default: results/ of the checkout, or "
-                        "$PRBENCH_RESULTS)")
-    g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
-    g.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="torch CPU threads (default: $PRBENCH_THREADS, else 1 for the reduced profiles "
-                        "smoke, regress and cpu, whose small ops a second thread only slows down, and "
-                        "torch's choice, one per core, for paper); part of a CPU run's identity")
-
-
-#: profiles whose networks are small enough that one intra-op thread is the fastest default on a CPU
-#: (results/performance.md, "Threads": a second thread costs more than it gives on an idle machine,
-#: and several times more on a busy one)
-ONE_THREAD_PROFILES = ("smoke", "regress", "cpu")
-
-
-def apply_threads(threads: int | None, profile: str | None = None, device: str | None = "auto") -> int:
-    """``--threads`` (or ``PRBENCH_THREADS``) for torch's intra-op pool; without either, one thread
-    for a reduced profile on the CPU. Returns the thread count now in force."""
-    import os
-
-    from ..errors import PrbenchError
-
-    where = "--threads"
-    if threads is None and os.environ.get("PRBENCH_THREADS"):
-        where = "PRBENCH_THREADS"
-        try:
-            threads = int(os.environ["PRBENCH_THREADS"])
-        except ValueError:
-            raise PrbenchError(f"PRBENCH_THREADS={os.environ['PRBENCH_THREADS']!r} is not a whole number",
-                               hint="set it to the number of CPU threads torch may use, e.g. 1") from None
-    import torch
-
-    if threads is None:
-        from ..embed import resolve_device
-
-        if profile not in ONE_THREAD_PROFILES or resolve_device(device).type != "cpu":
-            return torch.get_num_threads()
-        threads = 1
-        log.info("one CPU thread (the default of the %s profile; --threads N to choose)", profile)
-    if threads < 1:
-        raise PrbenchError(f"{where} must be at least 1, got {threads}")
-    torch.set_num_threads(threads)
-    return threads
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", required=True, help="comma-separated method cards (prbench list methods)")
     p.add_argument("--datasets", default=None,
                    help="comma-separated evaluation sets (default: the protocol's four); aliases us, ra, bd")
-    p.add_argument("--protocol", default="baseline", help="baseline (Oxford) or refine (Oxford, U.S., R.A.)")
-    p.add_argument("--profile", default=None,
-                   help="paper, cpu or smoke (default: paper with a CUDA device, else cpu)")
-    p.add_argument("--loss", default=None, help="train every method with this loss (prbench list losses)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a card key for every method, e.g. --set loss.margin=0.6")
-    p.add_argument("--seeds", type=int, default=1, metavar="N", help="train N seeds (0..N-1) per method")
-    p.add_argument("--weights", action="append", default=[], metavar="METHOD=FILE",
-                   help="evaluate METHOD with the weights in FILE (prbench import / prbench export) "
-                        "instead of training it; repeat for several methods")
+    add_protocol_argument(p)
+    add_profile_argument(p)
+    add_loss_argument(p, "train every method with this loss (prbench list losses)")
+    add_overrides_argument(p, "override a card key for every method, e.g. --set loss.margin=0.6")
+    add_seeds_argument(p, "train N seeds (0..N-1) per method")
+    add_weights_argument(p, "METHOD=FILE", "evaluate METHOD with the weights in FILE (prbench import / prbench "
+                                           "export) instead of training it; repeat for several methods")
     p.add_argument("--retrain", action="store_true",
                    help="train afresh even where a stored run matches: the stored one is set aside "
                         "(renamed <run-id>~1, kept, listed by prbench runs) and a new one trained")
-    p.add_argument("--dry-run", action="store_true", help="print the plan (train, resume, reuse) and stop")
+    add_dry_run_argument(p, "print the plan (train, resume, reuse) and stop")
     add_data_arguments(p)
-
-
-def resolve_profile(profile: str | None, device: str) -> str:
-    """The profile, and the device checked with it: both before any data is made or read."""
-    from ..embed import resolve_device
-    from ..errors import UnknownNameError
-    from ..runner import PROFILES, default_profile
-
-    resolve_device(device)          # --device cuda without CUDA fails here, not after the plan
-
-    if profile is None:
-        profile, why = default_profile(device)
-        log.info("profile %s: %s (choose with --profile)", profile, why)
-        return profile
-    if profile not in PROFILES:
-        raise UnknownNameError("profile", profile, PROFILES)
-    return profile
-
-
-def resolve_data(args: argparse.Namespace, profile: str):
-    from ..data.sources import resolve_source
-    from ..runner import PROFILE_SYNTHETIC_SIZE
-
-    source = resolve_source(args.data_root, synthetic=args.synthetic, size=PROFILE_SYNTHETIC_SIZE[profile])
-    log.info("data: %s", source.describe())
-    return source
-
-
-def open_store(args: argparse.Namespace):
-    from ..paths import default_results_dir
-    from ..store import RunStore
-
-    store = RunStore(args.results or default_results_dir())
-    store.check_writable()
-    return store
-
-
-def parse_weights(items, methods=None, *, protocols: bool = False) -> dict:
-    """``--weights METHOD=FILE`` (``METHOD@PROTOCOL=FILE`` where ``protocols``) -> {method or
-    (method, protocol): FILE}, every name resolved and every file checked to exist."""
-    from pathlib import Path
-
-    from ..catalog import METHODS
-    from ..data.sources import protocol as get_protocol
-    from ..errors import PrbenchError, UnknownNameError
-
-    out: dict = {}
-    for item in items:
-        name, sep, path = str(item).partition("=")
-        if not sep or not name or not path:
-            form = "METHOD[@PROTOCOL]=FILE" if protocols else "METHOD=FILE"
-            raise PrbenchError(f"--weights {item!r} is not {form}", hint="for example --weights soe=soe.safetensors")
-        name, at, proto = name.partition("@")
-        if at and not protocols:
-            raise PrbenchError(f"--weights {item!r}: prbench run takes the protocol from --protocol",
-                               hint=f"--weights {name}={path}")
-        method = METHODS.canonical(name)
-        if methods is not None and method not in methods:
-            raise UnknownNameError("method", name, methods, where="in --weights (not among --methods)",
-                                   hint="name the method in --methods too")
-        key = (method, get_protocol(proto)["name"] if at else None) if protocols else method
-        if key in out:
-            raise PrbenchError(f"--weights names {name}{at}{proto} twice ({out[key]} and {path})")
-        if not Path(path).is_file():
-            raise PrbenchError(f"--weights {item}: {path} does not exist",
-                               hint="make it with prbench import CHECKPOINT --method "
-                                    f"{method} --out {path}")
-        out[key] = path
-    return out
 
 
 def _set_aside(runner, store, planned, *, dry_run: bool):
@@ -187,19 +65,6 @@ def _set_aside(runner, store, planned, *, dry_run: bool):
                            hint="wait for it to finish, then run the command again") from None
     log.warning("--retrain: %s set aside as %s", run_.run_id, moved.path)
     return runner.plan(planned.experiment)
-
-
-def format_plan(planned) -> str:
-    """The plan table; an estimate is from the store's finished runs, or from timed steps
-    (``--dry-run``) where there are none."""
-    from tabulate import tabulate
-
-    rows = []
-    for p in planned:
-        est = "–" if p.estimate_s is None else (f"{p.estimate_s / 60:.1f} min" if p.estimate_s >= 60
-                                                 else f"{p.estimate_s:.0f} s")
-        rows.append([p.experiment.describe(), p.state, p.run.run_id if p.run else "(new)", est])
-    return tabulate(rows, headers=["experiment", "action", "run", "training time (estimate)"])
 
 
 def run(args: argparse.Namespace) -> int:

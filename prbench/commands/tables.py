@@ -8,7 +8,9 @@ import time
 
 from pathlib import Path
 
-from .run import add_data_arguments, apply_threads, open_store, parse_weights, resolve_data, resolve_profile
+from ._common import (add_data_arguments, add_dry_run_argument, add_overrides_argument, add_profile_argument,
+                      add_seeds_argument, add_weights_argument, apply_threads, format_plan, open_store,
+                      parse_weights, resolve_data, resolve_profile)
 
 HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
 DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinement, ablation, loss,
@@ -30,16 +32,15 @@ log = logging.getLogger("prbench.tables")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tables", default=None, help="comma-separated tables (default: all; prbench list tables)")
-    p.add_argument("--profile", default=None, help="paper, cpu or smoke (default: paper with CUDA, else cpu)")
-    p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds per cell (0..N-1)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a card key in every cell, after the table's own settings "
-                        "(e.g. --set train.epochs=1); the captions say so")
-    p.add_argument("--weights", action="append", default=[], metavar="METHOD[@PROTOCOL]=FILE",
-                   help="fill the cells of METHOD as published (Table 1/2 rows) with the weights in FILE "
-                        "(prbench import of the authors' checkpoint) instead of training it; @baseline or "
-                        "@refine for one protocol only; the captions name the source")
-    p.add_argument("--dry-run", action="store_true", help="print the runs to train, resume or reuse, then stop")
+    add_profile_argument(p)
+    add_seeds_argument(p, "seeds per cell (0..N-1)")
+    add_overrides_argument(p, "override a card key in every cell, after the table's own settings "
+                              "(e.g. --set train.epochs=1); the captions say so")
+    add_weights_argument(p, "METHOD[@PROTOCOL]=FILE",
+                         "fill the cells of METHOD as published (Table 1/2 rows) with the weights in FILE "
+                         "(prbench import of the authors' checkpoint) instead of training it; @baseline or "
+                         "@refine for one protocol only; the captions name the source")
+    add_dry_run_argument(p, "print the runs to train, resume or reuse, then stop")
     p.add_argument("--stored-only", action="store_true",
                    help="train nothing: render what the store has (and cells of given --weights), missing cells as '–'")
     add_data_arguments(p)
@@ -54,7 +55,6 @@ def run(args: argparse.Namespace) -> int:
     from ..store import code_version, run_id_of
     from ..tables import (caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure,
                           render, weights_notes)
-    from .run import format_plan
 
     names = TABLES.resolve_list(args.tables) if args.tables else TABLES.names()
     if args.seeds < 1:
