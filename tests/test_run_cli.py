@@ -158,6 +158,16 @@ def test_a_corrupt_evaluation_bin_fails_before_any_training(synthetic_smoke_root
     assert not list((tmp_path / "results").glob("runs/*/*/*")), "a run was started before the data was checked"
 
 
+def test_train_chooses_the_profile_as_run_does(monkeypatch, capsys):
+    from prbench.runner import default_profile
+
+    monkeypatch.setenv("WORLD_SIZE", "2")     # refused after the names and the profile, before any data
+    assert main(["train", "--method", "pn_vlad", "--synthetic"]) == 2
+    err = capsys.readouterr().err
+    profile, why = default_profile("auto")
+    assert f"profile {profile}: {why} (choose with --profile)" in err and "needs --out DIR" in err
+
+
 def test_the_synthetic_tree_follows_the_profile(monkeypatch):
     """run, train, tables and regress take the tree of the profile's synthetic_size
     (methods/_profiles.yaml) when --synthetic names none."""

@@ -7,8 +7,15 @@ import logging
 import os
 import time
 
+from ._common import (add_data_arguments, add_loss_argument, add_overrides_argument, add_profile_argument,
+                      add_protocol_argument, apply_threads, open_store, resolve_data, resolve_profile)
+
 HELP = "train one method on one protocol (checkpoints, resume, any registered loss)"
 DESCRIPTION = """Train a method card's recipe on the baseline or refine protocol.
+
+The profile is chosen as prbench run chooses it: paper with a CUDA device, else cpu (--profile to
+choose); with --synthetic and no --data-root, the synthetic tree is the profile's size (smoke, cpu,
+or full for paper), generated on first use.
 
 Checkpoints go to the run store (results/runs/<method>/<protocol>/<run-id>/) unless --out names a
 folder; an interrupted run (Ctrl-C, SIGTERM, a crash) continues where it stopped when started
@@ -25,43 +32,30 @@ log = logging.getLogger("prbench.train")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", required=True, help="a method card (prbench list methods)")
-    p.add_argument("--protocol", default="baseline", help="baseline (Oxford) or refine (Oxford, U.S., R.A.)")
-    p.add_argument("--profile", default="paper", help="paper, cpu or smoke (prbench list profiles)")
-    p.add_argument("--loss", default=None, help="train with this loss instead of the card's (prbench list losses)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a card key, e.g. --set train.epochs=2 (repeatable)")
-    p.add_argument("--synthetic", action="store_true",
-                   help="use the synthetic benchmark: the tree at --data-root if given (written by "
-                        "prbench synth), else the one of --size, generated on first use")
-    p.add_argument("--data-root", default=None, metavar="ROOT",
-                   help="the benchmark_datasets folder (default: $PRBENCH_DATA_ROOT or the data home)")
-    p.add_argument("--size", default="cpu", help="synthetic benchmark size: smoke, cpu or full (with --synthetic)")
+    add_protocol_argument(p)
+    add_profile_argument(p)
+    add_loss_argument(p, "train with this loss instead of the card's (prbench list losses)")
+    add_overrides_argument(p, "override a card key, e.g. --set train.epochs=2 (repeatable)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the run store)")
-    p.add_argument("--results", default=None, metavar="DIR",
-                   help="results folder of the run store (default: results/ of the checkout, or $PRBENCH_RESULTS)")
-    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="torch CPU threads (default: torch's choice, one per core); on a machine "
-                        "whose cores are busy with other work, 1 is often several times faster")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="continue from the newest good checkpoint (default); --no-resume starts afresh")
     p.add_argument("--checkpoint-minutes", type=float, default=10.0, metavar="M",
                    help="also checkpoint every M minutes within an epoch (default 10)")
     p.add_argument("--max-steps", type=int, default=None, metavar="N",
                    help="stop after N optimiser steps in all (with a checkpoint), e.g. to time a step")
+    add_data_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..data.sources import resolve_source
     from ..embed import resolve_device
     from ..errors import PrbenchError
     from ..runner import Runner, experiment
     from ..train import train
-    from .run import apply_threads
 
     # every name first, before any work (the card, its blocks and its loss: runner.experiment)
-    exp = experiment(args.method, args.protocol, args.profile, args.overrides, loss=args.loss, seed=args.seed)
+    profile = resolve_profile(args.profile, args.device)
+    exp = experiment(args.method, args.protocol, profile, args.overrides, loss=args.loss, seed=args.seed)
     method, proto, card = exp.method, exp.protocol, exp.card()
     if args.max_steps is not None and args.max_steps < 1:
         raise PrbenchError(f"--max-steps must be at least 1, got {args.max_steps}")
@@ -71,18 +65,14 @@ def run(args: argparse.Namespace) -> int:
         # every rank would take the run's lock in turn while rank 0 waits for the others to join
         raise PrbenchError("prbench train under torchrun needs --out DIR (the run store's lock admits one process)",
                            hint="torchrun --nproc_per_node N -m prbench.cli train ... --out DIR")
-    apply_threads(args.threads, args.profile, args.device)
+    apply_threads(args.threads, profile, args.device)
 
     device = resolve_device(args.device)
     progress = not args.quiet
-    source = resolve_source(args.data_root, synthetic=args.synthetic, size=args.size, seed=0)
+    source = resolve_data(args, profile)
     store = None
     if args.out is None:                  # the run store, exactly as prbench run trains (and reuses) it
-        from ..paths import default_results_dir
-        from ..store import RunStore
-
-        store = RunStore(args.results or default_results_dir())
-        store.check_writable()
+        store = open_store(args)
     runner = Runner(source, store, device=str(device), progress=progress,
                     checkpoint_minutes=args.checkpoint_minutes)
 
