@@ -46,8 +46,9 @@ log = logging.getLogger("prbench.store")
 #: other module, including one added or moved later, is part of the code version (and so of the
 #: run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
-                   "paths.py", "plugins.py", "registry.py", "cards.py", "errors.py", "io.py", "progress.py",
-                   "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic", "_cards")
+                   "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "io.py",
+                   "progress.py", "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic",
+                   "_cards")
 
 
 def result_code_files() -> list[Path]:

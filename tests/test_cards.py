@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from prbench.cards import apply_overrides, load_card, load_card_file, parse_override
+from prbench.cards import apply_overrides, load_card_file, parse_override
 from prbench.errors import CardError, UnknownNameError
 
 
@@ -75,37 +75,40 @@ def test_overrides_coerce_and_refuse():
         apply_overrides(card, ["train.lr.x=1"])
 
 
+def prbench_cards_catalog():
+    """A catalog of prbench's method cards and profiles (as the card roots are now), no plugins."""
+    from prbench.catalog import PRBENCH_BUILTINS, Catalog
+
+    return Catalog({k: PRBENCH_BUILTINS[k] for k in ("methods", "profiles")}, entry_points=lambda group: ())
+
+
 def test_profiles_and_overrides_on_a_registered_card(tmp_path, monkeypatch):
     root = tmp_path / "cards"
     write(root / "methods" / "_profiles.yaml", {"paper": {}, "cpu": {"train": {"epochs": 2}}})
     write(root / "methods" / "toy.yaml", {"name": "toy", "aliases": ["toy-net"],
                                           "train": {"epochs": 20, "lr": 5e-5},
                                           "profiles": {"cpu": {"train": {"lr": 1e-3}}}})
-    import prbench.registry as R
-
     monkeypatch.setenv("PRBENCH_CARDS", str(root))
-    fresh = R.Registry("method", builtins=R._card_loader("methods"))
-    monkeypatch.setitem(R.REGISTRIES, "methods", fresh)
-    assert load_card("methods", "toy-net").data["train"] == {"epochs": 20, "lr": 5e-5}
-    c = load_card("methods", "toy", profile="cpu", overrides=["train.epochs=1"])
+    catalog = prbench_cards_catalog()
+    assert catalog.load_card("methods", "toy-net").data["train"] == {"epochs": 20, "lr": 5e-5}
+    c = catalog.load_card("methods", "toy", profile="cpu", overrides=["train.epochs=1"])
     assert c.data["train"] == {"epochs": 1, "lr": 1e-3}
     assert "profiles" not in c.data
+    assert sorted(catalog.profile_names()) == ["cpu", "paper"]      # the first card root's _profiles.yaml
     with pytest.raises(UnknownNameError, match="unknown profile 'cpuu'"):
-        load_card("methods", "toy", profile="cpuu")
+        catalog.load_card("methods", "toy", profile="cpuu")
 
 
-def test_prbench_base_and_kind_profiles_for_cards_outside_the_card_folders(tmp_path, monkeypatch):
+def test_prbench_base_and_kind_profiles_for_cards_outside_the_card_folders(tmp_path):
     """A plugin's card inherits prbench's own base card and follows prbench's profiles."""
-    import prbench.registry as R
-    from prbench.plugins import register_cards
+    from prbench.cards import register_cards
 
-    fresh = R.Registry("method", builtins=R._card_loader("methods"))
-    monkeypatch.setitem(R.REGISTRIES, "methods", fresh)
+    catalog = prbench_cards_catalog()
     card = write(tmp_path / "plugin_cards" / "pn_gem.yaml",
                  {"name": "pn_gem", "base": "prbench:methods/_base.yaml",
                   "model": {"aggregator": {"name": "gem"}}})
-    register_cards("methods", card.parent, source="plugin test")
-    c = load_card("methods", "pn_gem", profile="smoke")
+    register_cards(catalog.methods, card.parent, source="plugin test")
+    c = catalog.load_card("methods", "pn_gem", profile="smoke")
     assert c.data["model"]["aggregator"] == {"name": "gem"}
     assert "train" in c.data and "epochs" in c.data["train"]  # inherited from methods/_base.yaml
     smoke = load_yaml_profiles("smoke")
@@ -117,3 +120,25 @@ def load_yaml_profiles(name):
     from prbench.paths import card_dirs
 
     return load_yaml(card_dirs("methods")[0] / "_profiles.yaml")[name]
+
+
+def test_profiles_are_one_registry_read_from_the_profiles_file():
+    """The profiles, their synthetic tree and their CPU threads come from methods/_profiles.yaml;
+    what describes a profile never enters a card."""
+    from prbench.catalog import PROFILES, load_card, profile, profile_names
+    from prbench.data.sources import SIZES
+    from prbench.data.synthetic.knobs import SIZES as KNOB_SIZES
+
+    assert profile_names() == ["paper", "cpu", "smoke", "regress"]          # the file's order
+    assert set(PROFILES.names()) == set(profile_names())
+    assert {n: profile(n).synthetic_size for n in profile_names()} == {
+        "paper": "full", "cpu": "cpu", "smoke": "smoke", "regress": "smoke"}
+    assert {n: profile(n).cpu_threads for n in profile_names()} == {"paper": None, "cpu": 1, "smoke": 1, "regress": 1}
+    assert SIZES is KNOB_SIZES and {profile(n).synthetic_size for n in profile_names()} <= set(SIZES)
+    for name in profile_names():
+        data = load_card("methods", "pn_vlad", profile=name).data
+        assert not {"synthetic_size", "cpu_threads"} & set(data)
+    with pytest.raises(UnknownNameError, match="did you mean 'smoke'"):
+        profile("smok")
+    with pytest.raises(UnknownNameError):
+        profile("Smoke")                   # exact: the profile's name is part of the run identity
