@@ -71,7 +71,6 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import DATASETS, METHODS
     from ..data.sources import dataset_names, protocol as get_protocol
     from ..errors import PrbenchError
-    from ..catalog import DATASETS, METHODS
     from ..runner import Runner, experiment
     from ..tables import Row, summary_table
 
