@@ -23,7 +23,7 @@ from typing import Any, Callable
 import torch
 
 from .errors import PrbenchError
-from .registry import LOSSES
+from .catalog import LOSSES
 from .specs import keyword_parameters, resolve_call
 
 __all__ = [

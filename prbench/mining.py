@@ -25,7 +25,7 @@ import numpy as np
 
 from .data.tuples import negative_count, random_negatives
 from .errors import PrbenchError
-from .registry import MINERS
+from .catalog import MINERS
 from .specs import keyword_parameters, resolve_call
 
 __all__ = ["RandomNegatives", "LatentKNNMiner", "build_miner", "miner_parameters", "hard_negatives"]

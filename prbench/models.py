@@ -34,10 +34,11 @@ import torch
 import torch.nn as nn
 
 from . import nn as _blocks  # noqa: F401  (registers the built-in blocks)
-from .cards import Card, apply_overrides, load_card
+from .cards import Card, apply_overrides
+from .catalog import load_card
 from .errors import CardError, PrbenchError, UnknownNameError
 from .nn.layers import BatchNorm, l2_normalize
-from .registry import BLOCKS
+from .catalog import BLOCKS
 from .specs import keyword_parameters
 
 __all__ = ["PlaceRecognitionNet", "build_model", "count_parameters", "resolve_card"]

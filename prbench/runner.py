@@ -18,7 +18,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .cards import Card, load_card
+from .cards import Card
+from .catalog import load_card
 from .errors import PrbenchError
 from .specs import CallSpec
 from .io import atomic_save
@@ -79,7 +80,7 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     ``weights``: a prbench weights file to evaluate instead of training (its widths apply to the
     card; the seed and the loss then play no part)."""
     from .data.sources import protocol as get_protocol
-    from .registry import LOSSES, METHODS
+    from .catalog import LOSSES, METHODS
 
     method = METHODS.canonical(method)
     proto = get_protocol(protocol)["name"]

@@ -225,7 +225,7 @@ WIDTHS = {
 
 
 def _block_name(model_cfg: Mapping, role: str) -> str | None:
-    from .registry import BLOCKS
+    from .catalog import BLOCKS
 
     spec = model_cfg.get(role)
     if role == "head" and spec is None:

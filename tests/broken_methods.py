@@ -3,7 +3,7 @@ deliberately broken loss, the lazy quadruplet with its sign swapped, so that tra
 positives away and pulls negatives in."""
 
 from prbench.losses import LazyQuadrupletLoss
-from prbench.registry import LOSSES
+from prbench.catalog import LOSSES
 
 
 @LOSSES.register("sign_swapped_lazy_quadruplet")

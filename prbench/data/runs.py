@@ -72,7 +72,7 @@ def find_data_root(arg: str | os.PathLike | None = None) -> Path:
 
 def dataset_card(name: str) -> dict:
     """The resolved dataset card (``base:`` applied) of a dataset name or alias."""
-    from ..cards import load_card
+    from ..catalog import load_card
 
     return load_card("datasets", name).data
 

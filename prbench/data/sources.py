@@ -68,7 +68,7 @@ def dataset_names(names: str | Iterable[str] | None, *, synthetic: bool) -> list
     """Canonical dataset names; with ``synthetic`` each real name maps to its card's ``twin``
     (``oxford -> synth-oxford``), and synthetic names pass through. Every name is checked first,
     so a typo fails with the valid choices and a close match."""
-    from ..registry import DATASETS
+    from ..catalog import DATASETS
 
     if names is None:
         return []

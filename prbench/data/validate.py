@@ -77,7 +77,7 @@ def _needs(datasets) -> dict[str, tuple[str, ...]]:
 def _sibling_cards(folder: str, sources: set, cache: dict) -> list[dict]:
     """Every registered dataset card of one of ``sources`` (real, synthetic) whose runs live in
     ``folder``: a real tree is judged by the real cards, a synthetic one by the synthetic cards."""
-    from ..registry import DATASETS
+    from ..catalog import DATASETS
 
     cards = []
     for name in DATASETS.names():

@@ -31,7 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..registry import BLOCKS
+from ..catalog import BLOCKS
 from .layers import Dense, DenseBN
 from .pointnet2 import FeaturePropagation, SetAbstraction, SetAbstractionMSG
 

@@ -26,7 +26,7 @@ import math
 import torch
 import torch.nn as nn
 
-from ..registry import BLOCKS
+from ..catalog import BLOCKS
 from .layers import BatchNorm, l2_normalize
 
 __all__ = ["NetVLAD", "ContextGating", "LoupeHead"]

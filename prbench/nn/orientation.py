@@ -38,7 +38,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..errors import PrbenchError
-from ..registry import BLOCKS
+from ..catalog import BLOCKS
 from .layers import DenseBN, relu_l2_normalize
 from .pointnet2 import gather_rows
 

@@ -23,7 +23,7 @@ from typing import Sequence
 import torch
 import torch.nn as nn
 
-from ..registry import BLOCKS
+from ..catalog import BLOCKS
 from .layers import Dense, DenseBN, dense_bn_relu_max, relu_l2_normalize
 
 __all__ = ["TransformNet", "PointNetBackbone"]

@@ -31,7 +31,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..errors import PrbenchError
-from ..registry import BLOCKS
+from ..catalog import BLOCKS
 from .layers import BN_DECAY_AT_STEP0, DenseBN, relu_l2_normalize
 
 __all__ = [

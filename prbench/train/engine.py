@@ -25,7 +25,7 @@ from ..embed import embed_clouds, eval_mode
 from ..errors import PrbenchError
 from ..io import atomic_write_json, stable_hash
 from ..losses import build_loss
-from ..registry import LOSSES
+from ..catalog import LOSSES
 
 from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, _build_model, _checkpoint_files,
                          latest_checkpoint, save_checkpoint)

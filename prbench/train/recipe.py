@@ -15,7 +15,7 @@ from ..errors import CardError
 from ..io import stable_hash
 from ..losses import build_loss
 from ..mining import build_miner
-from ..registry import LOSSES, MINERS
+from ..catalog import LOSSES, MINERS
 from ..specs import CallSpec, overridden_keys, resolve_call
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from prbench.registry import BLOCKS
+from prbench.catalog import BLOCKS
 
 
 @BLOCKS.register("gem", aliases=["gem_pooling"])

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from prbench.registry import LOSSES
+from prbench.catalog import LOSSES
 
 
 @LOSSES.register("batch_hard_triplet", aliases=["batch_hard"])

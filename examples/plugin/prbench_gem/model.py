@@ -12,7 +12,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from prbench.registry import BLOCKS
+from prbench.catalog import BLOCKS
 
 
 class PointNetMeanNet(nn.Module):

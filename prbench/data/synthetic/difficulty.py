@@ -145,7 +145,7 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
     the boxes ``centres`` (``[[northing, easting], ...]``, default the card's; empty: every
     submap is a query).
     """
-    from ...cards import load_card
+    from ...catalog import load_card
     from ..files import POINTS_PER_SUBMAP, read_bin
     from ..runs import card_runs, run_folders
     from ..subsample import subset_indices

@@ -53,7 +53,7 @@ def render_preview(root: str | os.PathLike, out_png: str | os.PathLike, *, subma
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Rectangle
 
-    from ...cards import load_card
+    from ...catalog import load_card
     from ...io import atomic_save
     from ..files import read_bin
     from . import SETS, _world, knob_defaults, tree_info
