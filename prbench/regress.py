@@ -118,7 +118,7 @@ def read_reference(path: str | os.PathLike) -> dict[str, Cell]:
 
 
 def write_reference(path: str | os.PathLike, cells: Iterable[Cell]) -> None:
-    from .io import atomic_write_text
+    from .atomic import atomic_write_text
 
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")

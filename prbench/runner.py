@@ -22,7 +22,7 @@ from .cards import Card
 from .catalog import load_card
 from .errors import PrbenchError
 from .specs import CallSpec
-from .io import atomic_save
+from .atomic import atomic_save
 from .store import (STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, execution, run_identity,
                     weights_identity)
 
@@ -341,7 +341,7 @@ class Runner:
         provenance in the manifest; nothing is trained."""
         import hashlib
 
-        from .io import atomic_open
+        from .atomic import atomic_open
         from .weights import parse_weights
 
         if run.ready and run.weights_path.is_file():
@@ -424,7 +424,7 @@ class Runner:
         import json
 
         from .embed import resolve_device
-        from .io import atomic_write_json
+        from .atomic import atomic_write_json
         from .train import calibrate_batch_norms, initial_model
 
         es = self.evaluation_set(dataset)

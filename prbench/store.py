@@ -36,7 +36,7 @@ from typing import Any, Iterator
 
 from . import __version__
 from .errors import PrbenchError
-from .io import atomic_write_json, stable_hash
+from .atomic import atomic_write_json, stable_hash
 
 log = logging.getLogger("prbench.store")
 
@@ -46,7 +46,7 @@ log = logging.getLogger("prbench.store")
 #: other module, including one added or moved later, is part of the code version (and so of the
 #: run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
-                   "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "io.py",
+                   "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "atomic.py",
                    "progress.py", "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic",
                    "_cards")
 

@@ -314,7 +314,7 @@ def recall_curves_figure(curves: list[dict], path, title: str) -> None:
     import pandas as pd
     import seaborn as sns
 
-    from .io import atomic_save
+    from .atomic import atomic_save
 
     rows = [{"dataset": c["dataset"], "method": c["method"], "N": n + 1, "recall": r}
             for c in curves for n, r in enumerate(c["recall_at_n"])]
@@ -394,7 +394,7 @@ def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: s
     import pandas as pd
     import seaborn as sns
 
-    from .io import atomic_save
+    from .atomic import atomic_save
 
     rows = []
     for label, h in histories:

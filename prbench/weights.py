@@ -104,7 +104,7 @@ def save_weights(path: str | os.PathLike, state_dict: Mapping[str, Any], meta: M
     import torch
     from safetensors.torch import save
 
-    from .io import atomic_open
+    from .atomic import atomic_open
 
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in state_dict.items()
                if isinstance(v, torch.Tensor)}
@@ -301,7 +301,7 @@ def export_run(run, out: str | os.PathLike) -> Weights:
     file where it evaluated given weights)."""
     import shutil
 
-    from .io import atomic_open
+    from .atomic import atomic_open
     from .store import code_version
 
     if run.given_weights:

@@ -108,7 +108,7 @@ def test_two_processes_on_one_results_folder_train_once(synthetic_smoke_root, tm
 
 def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic_smoke_root, tmp_path,
                                                                       monkeypatch, capsys):
-    import prbench.io
+    import prbench.atomic
 
     real_fsync = os.fsync
 
@@ -119,7 +119,7 @@ def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic
 
     if not Path("/proc/self/fd").is_dir():
         pytest.skip("needs /proc/self/fd to tell which file is written")
-    monkeypatch.setattr(prbench.io.os, "fsync", fsync)
+    monkeypatch.setattr(prbench.atomic.os, "fsync", fsync)
     args = ["run", "--methods", METHOD, "--datasets", "oxford", "--synthetic", "--data-root",
             str(synthetic_smoke_root), "--profile", "smoke", "--results", str(tmp_path), "--threads", "1"]
     rc = main(args)
@@ -129,7 +129,7 @@ def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic
     assert not (run / "metrics").exists() or not list((run / "metrics").iterdir())
     assert not list((run / "descriptors").glob("*")), "a partial descriptors file was left"
     assert json.loads((run / "run.json").read_text())["status"] == "trained"     # training was kept
-    monkeypatch.setattr(prbench.io.os, "fsync", real_fsync)
+    monkeypatch.setattr(prbench.atomic.os, "fsync", real_fsync)
     assert main(args) == 0
     check_complete_or_absent(tmp_path)
     assert (run / "metrics" / "synth-oxford.json").is_file()

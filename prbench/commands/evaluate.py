@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from ..data.queries import EvaluationSet, _unpickle
     from ..errors import DataError
     from ..evaluate import average_recall
-    from ..io import atomic_write_json
+    from ..atomic import atomic_write_json
 
     if Path(args.query_sets).suffix == ".npz":  # an evaluation set written by prbench prepare
         from ..data.queries import load_prepared

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import TABLES
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
-    from ..io import atomic_write_text
+    from ..atomic import atomic_write_text
     from ..runner import Runner
     from ..store import code_version, run_id_of
     from ..tables import (caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure,
@@ -166,7 +166,7 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
     is evaluated on) and figures/training_curves.png (each run's training and validation loss)."""
     import json
 
-    from ..io import atomic_write_text
+    from ..atomic import atomic_write_text
     from ..store import run_id_of
     from ..tables import LEARNING_COLUMNS, learning_row, render_learning, training_curves_figure
 
@@ -211,7 +211,7 @@ def _write_csv(path, rows, columns, extra: dict) -> None:
     import csv
     import io
 
-    from ..io import atomic_write_text
+    from ..atomic import atomic_write_text
 
     buf = io.StringIO()
     if rows:

@@ -20,7 +20,7 @@ from typing import Iterable
 import numpy as np
 
 from ..errors import DataError
-from ..io import atomic_open
+from ..atomic import atomic_open
 
 POINTS_PER_SUBMAP = 4096
 BIN_DTYPE = np.dtype("<f8")

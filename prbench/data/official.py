@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..io import atomic_open
+from ..atomic import atomic_open
 from ..progress import progress_bar
 from .neighbours import _index_dtype
 from .sets import EvaluationSet, TrainingSet
@@ -108,7 +108,7 @@ def load_official_training(path: str | os.PathLike, *, protocol: str | None = No
         return ptr, (np.concatenate(lists).astype(dt) if n else np.zeros(0, dt))
     pos_ptr, pos_idx = csr(pos_lists)
     nn_ptr, nn_idx = csr(nn_lists)
-    from ..io import sha256_file
+    from ..atomic import sha256_file
 
     name = protocol or path.stem.replace("training_queries_", "").replace("_queries_baseline", "")
     return TrainingSet(name, files, np.full((n, 2), np.nan), pos_ptr, pos_idx, nn_ptr, nn_idx,
@@ -172,7 +172,7 @@ def load_official_evaluation(database_path: str | os.PathLike, query_path: str |
     if dataset is None:
         stem = dbp.name
         dataset = stem[: -len("_evaluation_database.pickle")] if stem.endswith("_evaluation_database.pickle") else stem
-    from ..io import sha256_file
+    from ..atomic import sha256_file
 
     h = hashlib.sha256((sha256_file(dbp) + sha256_file(qp)).encode()).hexdigest()
     return EvaluationSet(dataset, runs, db_files, db_coords, q_rows, ptr, idx, h,

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Mapping, Sequence
 import numpy as np
 
 from ..errors import DataError
-from ..io import atomic_write_json
+from ..atomic import atomic_write_json
 from .build import _protocol_datasets, build_evaluation_set, build_sets, build_training_set, input_hash
 from .official import write_official_evaluation, write_official_training
 from .sets import FORMAT_VERSION, EvaluationSet, TrainingSet, load_prepared

@@ -20,7 +20,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..errors import DataError, PrbenchError
-from ..io import atomic_save
+from ..atomic import atomic_save
 
 #: bump when what is computed from the same inputs changes: prepared files are keyed by it
 FORMAT_VERSION = 1

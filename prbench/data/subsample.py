@@ -96,7 +96,7 @@ def _read_cache(path: Path) -> dict[str, tuple[int, int, np.ndarray]]:
 
 
 def _write_cache(path: Path, entries: dict[str, tuple[int, int, np.ndarray]]) -> None:
-    from ..io import atomic_save
+    from ..atomic import atomic_save
 
     names = sorted(entries)
     idx = np.stack([entries[n][2] for n in names]).astype(np.uint16)

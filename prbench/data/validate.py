@@ -21,7 +21,7 @@ from typing import Mapping
 import numpy as np
 
 from ..errors import DataError, PrbenchError
-from ..io import atomic_write_text
+from ..atomic import atomic_write_text
 from ..progress import progress_bar
 from .files import _MAX_NAMED, BIN_BYTES, BIN_DTYPE, _names, parse_locations
 from .runs import SPLITS, _card_where, card_runs, dataset_card, official_selection_warning, run_folders, run_pattern

@@ -20,7 +20,7 @@ from typing import Iterator, Mapping
 import numpy as np
 
 from ..errors import UnknownNameError
-from ..io import atomic_open
+from ..atomic import atomic_open
 from .resolve import _index_of, _shard_path, resolve_checkpoint
 from .sstable import (CheckpointFormatError, _build_table, _Corrupt, _crc32c, _enc_field, _mask, _proto_fields,
                       _read_table, _signed64)

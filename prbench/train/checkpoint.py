@@ -19,7 +19,7 @@ import torch
 from .. import __version__
 from ..cards import Card
 from ..errors import PrbenchError
-from ..io import atomic_save
+from ..atomic import atomic_save
 
 from .recipe import model_hash
 from .step import _seed_everything

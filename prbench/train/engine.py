@@ -23,7 +23,7 @@ from ..data.tuples import (CloudStore, QueryTuple, epoch_batches, epoch_order, p
                           random_angles, rotate_z, sample_tuple)
 from ..embed import embed_clouds, eval_mode
 from ..errors import PrbenchError
-from ..io import atomic_write_json, stable_hash
+from ..atomic import atomic_write_json, stable_hash
 from ..losses import build_loss
 from ..catalog import LOSSES
 

@@ -12,7 +12,7 @@ import torch
 
 from ..cards import Card
 from ..errors import CardError
-from ..io import stable_hash
+from ..atomic import stable_hash
 from ..losses import build_loss
 from ..mining import build_miner
 from ..catalog import LOSSES, MINERS

@@ -159,13 +159,13 @@ def generate(out_dir: str | os.PathLike, size: str = "cpu", seed: int = 0, *, pr
 
     ``size`` is one of :data:`SIZES`; ``seed`` any integer >= 0; ``knobs`` override the
     difficulty defaults of :data:`KNOBS`. The tree is built under a temporary name beside the
-    target and renamed at the end (:func:`prbench.io.atomic_directory`), so an interrupted run
+    target and renamed at the end (:func:`prbench.atomic.atomic_directory`), so an interrupted run
     never leaves a tree that looks complete. ``workers`` processes share the runs (default: one
     per CPU); the bytes do not depend on it. ``sets`` restricts generation to some of the four
     sets (for tests; the tree is then not the complete benchmark). An existing tree is an error
     unless ``overwrite``.
     """
-    from ...io import atomic_directory, atomic_write_json
+    from ...atomic import atomic_directory, atomic_write_json
     from .sets import SETS
 
     seed = _check_size_seed(size, seed)
@@ -265,7 +265,7 @@ def tree_size(root: str | os.PathLike) -> str | None:
 def default_tree(size: str = "cpu", seed: int = 0, **knobs: float) -> Path:
     """Where ``--synthetic`` keeps the tree of ``size``/``seed``/``knobs``: its ``benchmark_datasets``
     folder under ``prbench.paths.data_home()/synthetic/<size>-seed<seed>[-<knob hash>]/``."""
-    from ...io import stable_hash
+    from ...atomic import stable_hash
     from ...paths import data_home
 
     seed = _check_size_seed(size, seed)

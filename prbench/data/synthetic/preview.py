@@ -54,7 +54,7 @@ def render_preview(root: str | os.PathLike, out_png: str | os.PathLike, *, subma
     from matplotlib.patches import Rectangle
 
     from ...catalog import load_card
-    from ...io import atomic_save
+    from ...atomic import atomic_save
     from ..files import read_bin
     from . import SETS, _world, knob_defaults, tree_info
 
