@@ -23,7 +23,7 @@ from .catalog import load_card
 from .errors import PrbenchError
 from .specs import CallSpec
 from .atomic import atomic_save
-from .store import (STATUS_TRAINED, STATUS_WEIGHTS, Run, RunStore, environment, execution, run_identity,
+from .store import (STATUS_TRAINED, STATUS_WEIGHTS, RunFolder, RunStore, environment, execution, run_identity,
                     weights_identity)
 
 log = logging.getLogger("prbench.run")
@@ -130,7 +130,7 @@ class Planned:
     experiment: Experiment
     card: Card
     identity: dict
-    run: Run | None        # the existing run, if any
+    run: RunFolder | None        # the existing run, if any
     state: str             # "reuse" | "resume" | "train"
     estimate_s: float | None = None
 
@@ -265,7 +265,7 @@ class Runner:
         return int(per_epoch * int(tr.get("epochs", 1)))
 
     # -- training -----------------------------------------------------------------------------
-    def open(self, exp: Experiment, card: Card, ident: dict) -> Run:
+    def open(self, exp: Experiment, card: Card, ident: dict) -> RunFolder:
         if exp.weights:
             return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=None,
                                    overrides=list(exp.overrides), card=card.data, data=self.source.describe(),
@@ -281,15 +281,15 @@ class Runner:
                                data=self.source.describe(), data_root=str(self.source.root),
                                synthetic=self.source.synthetic, environment=environment(str(self.device)))
 
-    def ensure_trained(self, exp: Experiment, *, max_steps: int | None = None, resume: bool = True) -> Run:
+    def ensure_trained(self, exp: Experiment, *, max_steps: int | None = None, resume: bool = True) -> RunFolder:
         """The finished run of ``exp``: stored, or trained now (resuming an interrupted one)."""
         card = exp.card()
         run = self.open(exp, card, self.identity(exp, card))
         with self.store.lock(run):
             return self._ensure_trained(exp, card, run, max_steps=max_steps, resume=resume)
 
-    def _ensure_trained(self, exp: Experiment, card: Card, run: Run, *, max_steps: int | None = None,
-                        resume: bool = True) -> Run:
+    def _ensure_trained(self, exp: Experiment, card: Card, run: RunFolder, *, max_steps: int | None = None,
+                        resume: bool = True) -> RunFolder:
         from .train import train
 
         run = self.store.load(run.path)  # another process may have finished it meanwhile
@@ -325,7 +325,7 @@ class Runner:
         self.last_result = result
         return run
 
-    def _discard_unstarted(self, run: Run) -> None:
+    def _discard_unstarted(self, run: RunFolder) -> None:
         """A run whose training failed before its first checkpoint holds nothing to resume: its
         folder goes (the caller holds the run's lock), so that runs lists no run that never was."""
         if run.ready or any(run.checkpoint_dir.glob("step-*.ckpt")):
@@ -336,7 +336,7 @@ class Runner:
         except OSError as e:           # never hide the error that brought us here
             log.warning("could not remove %s: %s", run.path, e)
 
-    def _take_weights(self, exp: Experiment, run: Run) -> Run:
+    def _take_weights(self, exp: Experiment, run: RunFolder) -> RunFolder:
         """A weights run: the file copied into the run folder (the run stands on its own), its
         provenance in the manifest; nothing is trained."""
         import hashlib
@@ -360,7 +360,7 @@ class Runner:
         return run
 
     # -- evaluation ---------------------------------------------------------------------------
-    def _model(self, run: Run, card: Card):
+    def _model(self, run: RunFolder, card: Card):
         cached = getattr(self, "_model_cache", None)
         if cached is not None and cached[0] == run.path:
             return cached[1]
@@ -376,15 +376,15 @@ class Runner:
         self._model_cache = (run.path, model)
         return model
 
-    def evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
+    def evaluate(self, run: RunFolder, exp: Experiment, dataset: str) -> dict:
         """Metrics of a trained run on one evaluation set (stored, or computed now)."""
         with self.store.lock(run):
             return self._evaluate(self.store.load(run.path), exp, dataset)
 
-    def _evaluate(self, run: Run, exp: Experiment, dataset: str) -> dict:
+    def _evaluate(self, run: RunFolder, exp: Experiment, dataset: str) -> dict:
         return self._evaluate_on(run, exp, self.evaluation_set(dataset), keep_descriptors=True)
 
-    def evaluate_fit(self, run: Run, exp: Experiment) -> dict:
+    def evaluate_fit(self, run: RunFolder, exp: Experiment) -> dict:
         """Metrics of a trained run on the places it was trained on
         (:func:`prbench.data.queries.training_places_set`), stored in the run's metrics."""
         from .data.queries import training_places_set
@@ -393,7 +393,7 @@ class Runner:
             es = training_places_set(self.training_set(exp.protocol))
             return self._evaluate_on(self.store.load(run.path), exp, es, keep_descriptors=False)
 
-    def _evaluate_on(self, run: Run, exp: Experiment, es, *, keep_descriptors: bool) -> dict:
+    def _evaluate_on(self, run: RunFolder, exp: Experiment, es, *, keep_descriptors: bool) -> dict:
         """The stored metrics of ``run`` on ``es`` when they are of this set and checkpoint, else
         computed and stored (with the descriptors when ``keep_descriptors``)."""
         stored = run.metrics(es.dataset)
@@ -415,7 +415,7 @@ class Runner:
     #: training batches whose statistics the "data statistics" untrained baseline averages
     CALIBRATION_BATCHES = 20
 
-    def evaluate_untrained(self, run: Run, exp: Experiment, dataset: str) -> dict:
+    def evaluate_untrained(self, run: RunFolder, exp: Experiment, dataset: str) -> dict:
         """Metrics of the network ``exp``'s training starts from (:func:`prbench.train.initial_model`:
         the same seed, weights and running statistics, no step taken), stored beside the run's own:
         the baseline that says what training added. ``["data_statistics"]``: the same weights with
@@ -498,7 +498,7 @@ class Runner:
         }
         return metrics, desc, lens
 
-    def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[Run, dict[str, dict]]:
+    def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[RunFolder, dict[str, dict]]:
         """Train (or reuse) and evaluate ``exp`` under one hold of the run's lock: a second process
         on the same results folder waits, then finds everything stored."""
         for d in datasets:       # a bad evaluation tree fails now, not after the training

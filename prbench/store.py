@@ -155,8 +155,10 @@ def _now() -> str:
 
 
 @dataclass
-class Run:
-    """One run folder."""
+class RunFolder:
+    """One run's folder in the store (``results/runs/<method>/<protocol>/<run-id>``): its
+    manifest, checkpoints, metrics and descriptors. Not to be confused with a :class:`prbench.runner.Runner`
+    (what trains and evaluates experiments) or a traversal of the benchmark (a data "run")."""
 
     path: Path
     manifest: dict = field(default_factory=dict)
@@ -253,6 +255,10 @@ class Run:
         return gone
 
 
+#: the name of earlier versions
+Run = RunFolder
+
+
 class RunStore:
     """The run folders under ``<results>/runs``."""
 
@@ -274,7 +280,7 @@ class RunStore:
     def path_for(self, method: str, protocol: str, run_id: str) -> Path:
         return self.root / method / protocol / run_id
 
-    def find(self, run_id: str, protocol: str | None = None) -> Run | None:
+    def find(self, run_id: str, protocol: str | None = None) -> RunFolder | None:
         """A run by id, under whatever method name first created it."""
         pattern = f"*/{protocol or '*'}/{run_id}"
         for p in sorted(self.root.glob(pattern)):
@@ -282,7 +288,7 @@ class RunStore:
                 return self.load(p)
         return None
 
-    def load(self, path: Path) -> Run:
+    def load(self, path: Path) -> RunFolder:
         manifest: dict = {}
         mf = path / "run.json"
         if mf.is_file():
@@ -290,9 +296,9 @@ class RunStore:
                 manifest = json.loads(mf.read_text())
             except (OSError, json.JSONDecodeError):
                 log.warning("%s is unreadable; treating the run as incomplete", mf)
-        return Run(path, manifest)
+        return RunFolder(path, manifest)
 
-    def open(self, method: str, protocol: str, identity: dict, **manifest: Any) -> Run:
+    def open(self, method: str, protocol: str, identity: dict, **manifest: Any) -> RunFolder:
         """The run for ``identity``: the existing one (any method name) or a new folder."""
         run_id = run_id_of(identity)
         existing = self.find(run_id, protocol)
@@ -301,19 +307,19 @@ class RunStore:
                 existing.write_manifest(run_id=run_id, method=method, protocol=protocol,
                                         identity=identity, status=STATUS_TRAINING, created=_now(), **manifest)
             return existing
-        run = Run(self.path_for(method, protocol, run_id))
+        run = RunFolder(self.path_for(method, protocol, run_id))
         run.path.mkdir(parents=True, exist_ok=True)
         run.write_manifest(run_id=run_id, method=method, protocol=protocol, identity=identity,
                            status=STATUS_TRAINING, created=_now(), **manifest)
         return run
 
-    def runs(self) -> list[Run]:
+    def runs(self) -> list[RunFolder]:
         if not self.root.is_dir():
             return []
         return [self.load(p) for p in sorted(self.root.glob("*/*/*")) if p.is_dir() and not p.name.startswith(".")]
 
     @contextlib.contextmanager
-    def lock(self, run: Run, *, wait: bool = True, poll: float = 2.0) -> Iterator[None]:
+    def lock(self, run: RunFolder, *, wait: bool = True, poll: float = 2.0) -> Iterator[None]:
         """Hold the run's lock; a second process waits (saying so) until the first is done."""
         lock_path = run.path / ".lock"
         run.path.mkdir(parents=True, exist_ok=True)
@@ -343,7 +349,7 @@ class RunStore:
         finally:
             os.close(fd)
 
-    def set_aside(self, run: Run) -> Run:
+    def set_aside(self, run: RunFolder) -> RunFolder:
         """Move a run out of the way of a fresh one with the same identity (``prbench run
         --retrain``): renamed ``<run-id>~<k>`` beside it, kept and listed, never reused."""
         k = 1
@@ -355,7 +361,7 @@ class RunStore:
         moved.write_manifest(set_aside=_now())
         return moved
 
-    def remove(self, run: Run) -> None:
+    def remove(self, run: RunFolder) -> None:
         shutil.rmtree(run.path)
         # drop empty <method>/<protocol> folders
         for parent in (run.path.parent, run.path.parent.parent):
