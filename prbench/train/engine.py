@@ -4,7 +4,6 @@ on time, at epoch ends and on SIGINT/SIGTERM, resume bit for bit, the history an
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 import random
@@ -24,14 +23,13 @@ from ..data.tuples import (CloudStore, QueryTuple, epoch_batches, epoch_order, p
 from ..embed import embed_clouds, eval_mode
 from ..errors import PrbenchError
 from ..atomic import atomic_write_json, stable_hash
-from ..losses import build_loss
-from ..catalog import LOSSES
 
 from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, _build_model, _checkpoint_files,
                          latest_checkpoint, save_checkpoint)
 from .distributed import _Dist, _Signals
 from .logs import _LogFile
-from .recipe import Recipe, bn_decay, build_card_miner, learning_rate, loss_spec, model_hash, weights_digest
+from .recipe import (Recipe, bn_decay, build_card_miner, build_run_loss, learning_rate, model_hash, same_loss,
+                     weights_digest)
 from .step import _seed_everything, split_descriptors, train_step
 
 log = logging.getLogger("prbench.train")
@@ -141,30 +139,13 @@ class _Engine:
         self.dist = _Dist(device)
         self.device = self.dist.device(device)
         self.rank0 = self.dist.rank == 0
-        self.loss_fn, self.loss_record = self._loss(loss)
+        self.loss_fn, self.loss_record = build_run_loss(card, loss)
         self.miner, self.miner_record = build_card_miner(card)
         self.card_hash = stable_hash(card.data, length=16)
         self.data_hash = str(getattr(training_set, "data_hash", ""))
         if len(training_set) < self.recipe.queries_per_batch * self.dist.world:
             raise PrbenchError(f"the training set has {len(training_set)} queries, fewer than one batch "
                                f"({self.recipe.queries_per_batch} per rank x {self.dist.world} ranks)")
-
-    def _loss(self, loss: Any) -> tuple[Callable, dict]:
-        """The loss this run trains with and its record (checkpoints, history.json): the card's
-        (:func:`loss_spec`), or the name or callable given to :func:`train` instead."""
-        if loss is None:
-            spec = loss_spec(self.card)
-            fn, record = build_loss(spec.name, **spec.kwargs), spec.record()
-        elif isinstance(loss, str):
-            fn = build_loss(loss)
-            record = {"name": LOSSES.canonical(loss), "params": {}, "given": "train(loss=...)"}
-        else:
-            fn = build_loss(loss)
-            target = loss if hasattr(loss, "__qualname__") else type(loss)
-            record = {"name": None, "callable": f"{target.__module__}.{target.__qualname__}",
-                      "given": "train(loss=...)"}
-        record["repr"] = repr(fn)[:300]
-        return fn, record
 
     # -- setup --------------------------------------------------------------------------------
     def release_model(self) -> None:
@@ -246,7 +227,7 @@ class _Engine:
             raise CheckpointError(f"{path} was trained on other training data (hash "
                                   f"{state.get('data_hash')} != {self.data_hash})",
                                   hint="use another output folder, or --no-resume")
-        if _loss_key(state.get("loss")) not in (None, _loss_key(self.loss_record)):
+        if not same_loss(state.get("loss"), self.loss_record):
             raise CheckpointError(f"{path} was trained with another loss ({state['loss'].get('repr')}) "
                                   f"than this run's ({self.loss_record.get('repr')})",
                                   hint="use another output folder, or --no-resume")
@@ -569,15 +550,6 @@ class _Engine:
             f"of method {self.card.name!r}; stopped before updating the weights. "
             + (f"The last good checkpoint is {last}." if last else "No checkpoint was written yet."),
             hint="lower train.lr (--set train.lr=...), check the data for NaN points, or change the seed")
-
-
-def _loss_key(record: dict | None):
-    """What must agree between a checkpoint's loss and a resumed run's (None: an older checkpoint
-    without a record, accepted as before)."""
-    if not record:
-        return None
-    return (record.get("name"), json.dumps(record.get("params", {}), sort_keys=True, default=str),
-            record.get("callable"))
 
 
 def _fmt(v: float | None) -> str:

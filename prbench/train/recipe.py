@@ -5,6 +5,7 @@ computes them (design notes: docs/training.md)."""
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -142,6 +143,36 @@ def card_loss(card: Card) -> Callable:
     """The loss :func:`loss_spec` names, built."""
     spec = loss_spec(card)
     return build_loss(spec.name, **spec.kwargs)
+
+
+def build_run_loss(card: Card, loss: Any = None) -> tuple[Callable, dict]:
+    """The loss a run trains with and its record (checkpoints, history.json, the run manifest):
+    the card's (:func:`loss_spec`), or the name or callable given to ``train(loss=...)`` instead."""
+    if loss is None:
+        spec = loss_spec(card)
+        fn, record = build_loss(spec.name, **spec.kwargs), spec.record()
+    elif isinstance(loss, str):
+        fn = build_loss(loss)
+        record = {"name": LOSSES.canonical(loss), "params": {}, "given": "train(loss=...)"}
+    else:
+        fn = build_loss(loss)
+        target = loss if hasattr(loss, "__qualname__") else type(loss)
+        record = {"name": None, "callable": f"{target.__module__}.{target.__qualname__}",
+                  "given": "train(loss=...)"}
+    record["repr"] = repr(fn)[:300]
+    return fn, record
+
+
+def same_loss(stored: dict | None, record: dict) -> bool:
+    """Whether a checkpoint's loss record and a resumed run's agree (name, parameters, callable);
+    a checkpoint of an earlier version without a record is accepted, as before."""
+    if not stored:
+        return True
+
+    def key(r: dict):
+        return r.get("name"), json.dumps(r.get("params", {}), sort_keys=True, default=str), r.get("callable")
+
+    return key(stored) == key(record)
 
 
 def build_card_miner(card: Card) -> tuple[Any, dict]:
