@@ -1,4 +1,4 @@
-"""Building blocks of the methods, each registered in :data:`prbench.registry.BLOCKS`.
+"""Building blocks of the methods, each registered in :data:`prbench.catalog.BLOCKS`.
 
 * :mod:`.layers` — TF-faithful dense / batch-norm layers laid out as row matrices (not registered);
 * :mod:`.pointnet` — PointNetVLAD's PointNet with its T-Nets (``pointnet``, ``transform_net``);
