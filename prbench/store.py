@@ -32,11 +32,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Iterator
 
 from . import __version__
 from .errors import PrbenchError
 from .atomic import atomic_write_json, stable_hash
+
+if TYPE_CHECKING:
+    from .weights import Weights
 
 log = logging.getLogger("prbench.store")
 
@@ -367,3 +370,42 @@ class RunStore:
         for parent in (run.path.parent, run.path.parent.parent):
             with contextlib.suppress(OSError):
                 parent.rmdir()
+
+
+# -- handing a run's network on (prbench export) ---------------------------------------------------
+
+def export_run(run: RunFolder, out: str | os.PathLike) -> "Weights":
+    """Write the network of a finished run of the store as a weights file (the run's own weights
+    file where it evaluated given weights)."""
+    import shutil
+
+    from .atomic import atomic_open
+    from .weights import WeightsError, infer_widths, read_weights, save_weights
+
+    if run.given_weights:
+        with open(run.weights_path, "rb") as src, atomic_open(out, "wb") as dst:
+            shutil.copyfileobj(src, dst, 1 << 22)
+        return read_weights(out)
+    if not run.trained:
+        raise WeightsError(f"run {run.run_id} is {run.status}, not trained: there are no final weights to export",
+                           hint="finish it first: prbench runs shows the command that continues it")
+    from .train import load_checkpoint
+
+    model, payload = load_checkpoint(run.path)
+    card = payload.get("card") or {}
+    sd = model.state_dict()
+    m = run.manifest
+    meta = {
+        "method": run.method,
+        "widths": infer_widths(sd, card.get("model", {})),
+        "profile": m.get("profile"),
+        "model": card.get("model"),
+        "parameters": sum(p.numel() for p in model.parameters() if p.requires_grad),
+        "source": {"kind": "run", "run_id": run.run_id, "protocol": run.protocol, "profile": m.get("profile"),
+                   "seed": m.get("seed"), "overrides": m.get("overrides"), "steps": m.get("steps"),
+                   "checkpoint": Path(str(m.get("checkpoint", ""))).name, "identity": m.get("identity"),
+                   "environment": m.get("environment"), "data": m.get("data"),
+                   "exported_by": code_version()},
+    }
+    save_weights(out, sd, meta)
+    return read_weights(out)

@@ -28,7 +28,8 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import UnknownNameError
     from ..paths import default_results_dir
     from ..store import RunStore
-    from ..weights import check_output, export_run
+    from ..store import export_run
+    from ..weights import check_output
 
     out = check_output(args.out, args.force)
     store = RunStore(args.results or default_results_dir())
