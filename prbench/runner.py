@@ -441,8 +441,15 @@ class Runner:
         metrics["untrained"] = "initial running statistics"
         dev = resolve_device(self.device)
         batches = [b.to(dev) for b in self._calibration_batches(exp, card)]
-        calibrated, _, _ = self._measure(
-            calibrate_batch_norms(initial_model(card, exp.seed).to(dev), batches), card, es)
+        # the calibration passes run in training mode, so a dropout (PCAN's attention) draws from
+        # torch's global generator: seeded here, the numbers do not depend on what this process
+        # ran before (another table's runs, or none in a launcher's job)
+        import torch
+
+        with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
+            torch.manual_seed(int(exp.seed))
+            calibrated_net = calibrate_batch_norms(initial_model(card, exp.seed).to(dev), batches)
+        calibrated, _, _ = self._measure(calibrated_net, card, es)
         metrics["data_statistics"] = {k: calibrated[k] for k in ("recall_at_1", "recall_at_1pct", "recall_at_n")}
         atomic_write_json(path, metrics)
         return metrics
