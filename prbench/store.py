@@ -41,12 +41,13 @@ from .atomic import atomic_write_json, stable_hash
 log = logging.getLogger("prbench.store")
 
 #: the parts of the package whose source does NOT decide a trained result (the CLI, planning,
-#: tables, the store itself, card discovery, progress bars, the synthetic generator, whose output
+#: the launchers, tables, the store itself, card discovery, progress bars, the synthetic generator, whose output
 #: the data hash covers, and the TensorFlow import, whose output the weights hash covers); every
 #: other module, including one added or moved later, is part of the code version (and so of the
 #: run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
                    "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "atomic.py",
+                   "launch.py", "_jobs.py", "_slurm.py",
                    "progress.py", "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic",
                    "_cards")
 

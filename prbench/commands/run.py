@@ -9,6 +9,7 @@ import time
 from ._common import (add_data_arguments, add_dry_run_argument, add_loss_argument, add_overrides_argument,
                       add_profile_argument, add_protocol_argument, add_seeds_argument, add_weights_argument,
                       apply_threads, format_plan, open_store, parse_weights, resolve_data, resolve_profile)
+from ..launch import add_launcher_arguments
 
 HELP = "train (or reuse) methods, evaluate them on datasets, print AR@1% and AR@1"
 DESCRIPTION = """Train each method on the protocol's training sets, or reuse the finished run with the
@@ -43,6 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(renamed <run-id>~1, kept, listed by prbench runs) and a new one trained")
     add_dry_run_argument(p, "print the plan (train, resume, reuse) and stop")
     add_data_arguments(p)
+    add_launcher_arguments(p)
 
 
 def _set_aside(runner, store, planned, *, dry_run: bool):
@@ -72,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     from ..data.sources import dataset_names, protocol as get_protocol
     from ..errors import PrbenchError
     from ..runner import Runner, experiment
+    from ..launch import cell_specs, dispatch, format_jobs, job_threads, launcher_from_args
+    from ..store import run_id_of
     from ..tables import Row, summary_table
 
     # every name first, before any work
@@ -79,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     proto = get_protocol(args.protocol)
     if args.seeds < 1:
         raise PrbenchError(f"--seeds must be at least 1, got {args.seeds}")
+    launcher = launcher_from_args(args)
     wanted = DATASETS.resolve_list(args.datasets) if args.datasets else list(proto["evaluate"])
     profile = resolve_profile(args.profile, args.device)
     given = parse_weights(args.weights, methods)
@@ -87,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     exps += [experiment(m, proto["name"], profile, args.overrides, weights=given[m]) for m in methods if m in given]
     exps.sort(key=lambda e: methods.index(e.method))
     store = open_store(args)
-    apply_threads(args.threads, profile, args.device)
+    apply_threads(job_threads(launcher, args.threads, profile), profile, args.device)
 
     source = resolve_data(args, profile)
     datasets = dataset_names(wanted, synthetic=source.synthetic)
@@ -96,10 +101,19 @@ def run(args: argparse.Namespace) -> int:
     if args.retrain:
         planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
     print(format_plan(planned))
+    needed = {run_id_of(p.identity): (p, set(datasets)) for p in planned}
     if args.dry_run:
+        if not launcher.inline:
+            todo = [(p, ds) for p, ds in needed.values() if p.state in ("train", "resume")]
+            print(format_jobs(cell_specs(args, source, store, todo, untrained=False), [p for p, _ in todo], launcher))
         return 0
 
     t0 = time.perf_counter()
+    if not launcher.inline:
+        for d in datasets:            # a bad evaluation tree fails now, not after the jobs
+            runner.evaluation_set(d)
+        if not dispatch(launcher, args, runner, store, source, needed, untrained=False):
+            return 0                  # jobs queued or running: the same command again collects them
     rows: dict[str, Row] = {}
     given_notes: list[str] = []
     for e in exps:

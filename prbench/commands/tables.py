@@ -11,6 +11,7 @@ from pathlib import Path
 from ._common import (add_data_arguments, add_dry_run_argument, add_overrides_argument, add_profile_argument,
                       add_seeds_argument, add_weights_argument, apply_threads, format_plan, open_store,
                       parse_weights, resolve_data, resolve_profile)
+from ..launch import add_launcher_arguments
 
 HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
 DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinement, ablation, loss,
@@ -44,6 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stored-only", action="store_true",
                    help="train nothing: render what the store has (and cells of given --weights), missing cells as '–'")
     add_data_arguments(p)
+    add_launcher_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
     from ..atomic import atomic_write_text
+    from ..launch import cell_specs, dispatch, format_jobs, job_threads, launcher_from_args
     from ..runner import Runner
     from ..store import code_version, run_id_of
     from ..tables import (caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure,
@@ -59,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
     names = TABLES.resolve_list(args.tables) if args.tables else TABLES.names()
     if args.seeds < 1:
         raise PrbenchError(f"--seeds must be at least 1, got {args.seeds}")
+    launcher = launcher_from_args(args)
+    if args.stored_only and not launcher.inline:
+        raise PrbenchError(f"--stored-only trains nothing, so --launcher {launcher.kind} has nothing to launch",
+                           hint="drop one of them")
     profile = resolve_profile(args.profile, args.device)
     seeds = list(range(args.seeds))
     specs = [load_spec(n) for n in names]
@@ -74,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                                hint="the weights fill the rows of the published methods (Table 1 baseline, "
                                     "Table 2 refinement); prbench list tables")
     store = open_store(args)
-    apply_threads(args.threads, profile, args.device)
+    apply_threads(job_threads(launcher, args.threads, profile), profile, args.device)
     source = resolve_data(args, profile)
     runner = Runner(source, store, device=args.device, progress=not args.quiet)
 
@@ -101,11 +108,16 @@ def run(args: argparse.Namespace) -> int:
     print(format_plan(shown))
     print(f"{len(plans)} distinct runs for {len(specs)} table{'s' if len(specs) != 1 else ''}")
     if args.dry_run:
+        if not launcher.inline:
+            todo = [(p, ds) for p, ds in needed.values() if p.state in ("train", "resume")]
+            print(format_jobs(cell_specs(args, source, store, todo, untrained=True), [p for p, _ in todo], launcher))
         return 0
 
     t0 = time.perf_counter()
     for d in sorted(set().union(*(ds for _, ds in needed.values()))):
         runner.evaluation_set(d)      # a bad evaluation tree fails now, not after hours of training
+    if not launcher.inline and not dispatch(launcher, args, runner, store, source, needed, untrained=True):
+        return 0                      # jobs queued or running: the same command again collects them
     metrics: dict = {}
     for plan, datasets in needed.values():
         exp = plan.experiment

@@ -1,0 +1,71 @@
+"""``--launcher local --jobs N``: the same runs and tables as inline, trained by N processes at once;
+the launcher options refuse bad values with the fix (prbench/launch.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from prbench.cli import main
+
+# shorter than the smoke profile's schedule, so that the test takes CI seconds
+SHORT = ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=8"]
+OUTPUTS = ["baseline.md", "baseline.csv", "learning.md", "learning.csv"]
+
+
+def _tables(root, results, *extra):
+    return ["-q", "tables", "--tables", "baseline", "--profile", "smoke", "--synthetic", "--data-root", str(root),
+            "--results", str(results), *SHORT, *extra]
+
+
+def _run_ids(results: Path) -> set[str]:
+    return {p.name for p in (results / "runs").glob("*/*/*") if p.is_dir()}
+
+
+@pytest.mark.slow
+def test_local_launcher_writes_the_inline_tables(synthetic_smoke_root, tmp_path, capsys):
+    inline, local = tmp_path / "inline", tmp_path / "local"
+    assert main(_tables(synthetic_smoke_root, inline)) == 0
+    assert main(_tables(synthetic_smoke_root, local, "--launcher", "local", "--jobs", "2")) == 0
+    out = capsys.readouterr().out
+    assert "training 3 runs, up to 2 at once (1 CPU thread each)" in out
+    assert _run_ids(inline) == _run_ids(local) and len(_run_ids(local)) == 3   # the same identities: 1 thread
+    for name in OUTPUTS:
+        assert (local / name).read_text() == (inline / name).read_text(), name
+    # a second call dispatches nothing: every run is stored
+    assert main(_tables(synthetic_smoke_root, local, "--launcher", "local", "--jobs", "2")) == 0
+    out = capsys.readouterr().out
+    assert "training 3 runs" not in out and out.count("  reuse  ") == 3
+
+
+def test_launcher_dry_run_lists_the_jobs(synthetic_smoke_root, tmp_path, capsys):
+    assert main(_tables(synthetic_smoke_root, tmp_path, "--launcher", "local", "--jobs", "3", "--dry-run")) == 0
+    out = capsys.readouterr().out
+    assert "--launcher local: 3 jobs, up to 3 at once" in out and "1 thread" in out
+    assert not (tmp_path / "runs").exists() or not _run_ids(tmp_path)
+
+
+@pytest.mark.parametrize("extra, message, hint", [
+    (["--launcher", "local", "--jobs", "0"], "--jobs must be at least 1, got 0", "--jobs 2"),
+    (["--jobs", "2"], "--jobs 2 is for --launcher local", "add --launcher local"),
+    (["--launcher", "pbs"], "pbs", "inline"),
+    (["--slurm-gpus", "1"], "--slurm-gpus is for --launcher slurm", "add --launcher slurm"),
+    (["--launcher", "slurm", "--slurm-time", "soon"], "--slurm-time 'soon' is not a time", "HH:MM:SS"),
+    (["--launcher", "slurm", "--slurm-option", "account"], "--slurm-option 'account' is not KEY=VALUE",
+     "account=proj"),
+])
+def test_launcher_options_refuse_bad_values(tmp_path, capsys, extra, message, hint):
+    pytest.importorskip("submitit") if "slurm" in extra else None
+    assert main(["tables", "--tables", "baseline", "--profile", "smoke", "--synthetic", "--data-root",
+                 str(tmp_path / "none"), "--results", str(tmp_path), *extra]) != 0
+    err = capsys.readouterr().err
+    assert message in err and hint in err
+
+
+def test_slurm_launcher_without_submitit_says_how_to_install(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "submitit", None)       # import submitit -> ImportError
+    assert main(["tables", "--tables", "baseline", "--profile", "smoke", "--synthetic", "--results", str(tmp_path),
+                 "--launcher", "slurm"]) != 0
+    assert "pip install 'prbench[slurm]'" in capsys.readouterr().err
