@@ -40,6 +40,16 @@ def write_job(run_path: Path, record: dict) -> None:
     atomic_write_json(Path(run_path) / JOB_FILE, record)
 
 
+def mark_ended(run_path: Path, trained: bool) -> None:
+    """Record in ``job.json`` (if any, and not yet recorded) that its job is over."""
+    import datetime as _dt
+
+    rec = read_job(run_path)
+    if rec is not None and rec.get("state") not in ("finished", "failed"):
+        write_job(run_path, {**rec, "state": "finished" if trained else "failed",
+                             "ended": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
+
+
 def job_state(record: dict) -> str:
     """``RUNNING``, ``PENDING``, ... (Slurm's names), or ``GONE`` for a local job no longer running."""
     if record.get("cluster") == "local":

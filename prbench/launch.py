@@ -278,6 +278,11 @@ def dispatch(launcher: Launcher, args, runner, store, source, needed, *, untrain
     """Train the runs of ``needed`` (run id -> (plan, datasets)) that are missing with ``launcher``.
     True when every run is now trained (the command goes on and renders), False when jobs are
     still queued or running (a Slurm launch without ``--wait``: the command stops there)."""
+    from ._jobs import mark_ended
+
+    for p, _ in needed.values():       # a job that finished since the last command: say so in its job.json
+        if p.state == "reuse" and p.run is not None:
+            mark_ended(p.run.path, True)
     todo = [(p, ds) for p, ds in needed.values() if p.state in ("train", "resume")]
     busy = [p for p, _ in todo if run_in_use(store, p)]
     if busy:

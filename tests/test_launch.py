@@ -69,3 +69,64 @@ def test_slurm_launcher_without_submitit_says_how_to_install(tmp_path, capsys, m
     assert main(["tables", "--tables", "baseline", "--profile", "smoke", "--synthetic", "--results", str(tmp_path),
                  "--launcher", "slurm"]) != 0
     assert "pip install 'prbench[slurm]'" in capsys.readouterr().err
+
+
+def _wait_for(predicate, timeout: float, what: str) -> None:
+    import time
+
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_slurm_launcher_through_submitits_local_executor(synthetic_smoke_root, tmp_path, capsys, monkeypatch):
+    """Submit (no Slurm here: submitit's local executor), submit nothing again for running cells,
+    preempt one job mid-training as Slurm does (SIGUSR2): it checkpoints, is requeued and resumes
+    from that checkpoint; --wait then collects every run and writes the tables."""
+    import json
+    import os
+    import re
+    import signal
+
+    pytest.importorskip("submitit")
+    monkeypatch.setenv("PRBENCH_POLL_SECONDS", "0.5")
+    args = ["-q", "tables", "--tables", "baseline", "--profile", "smoke", "--synthetic", "--data-root",
+            str(synthetic_smoke_root), "--results", str(tmp_path), "--set", "train.epochs=4",
+            "--launcher", "slurm", "--slurm-executor", "local", "--slurm-time", "10"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.count("submitted job ") == 3 and "run the same command again" in out
+    assert not (tmp_path / "baseline.md").exists()
+    (run,) = (tmp_path / "runs" / "pn_vlad" / "baseline").iterdir()
+    job = json.loads((run / "job.json").read_text())
+    assert job["cluster"] == "local" and job["state"] == "submitted"
+
+    # the same command while the jobs run: nothing submitted twice
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "submitted job" not in out and out.count("not dispatched: ") == 3
+
+    # preempt pn_vlad once it has a checkpoint: SIGUSR2 to the process that holds the run's lock
+    _wait_for(lambda: any((run / "checkpoints").glob("step-*.ckpt")), 240, "pn_vlad's first checkpoint")
+    pid = int(re.search(r"pid (\d+)", (run / ".lock").read_text()).group(1))
+    assert not json.loads((run / "run.json").read_text()).get("status") == "trained"
+    os.kill(pid, signal.SIGUSR2)
+
+    assert main([*args, "--wait"]) == 0
+    out = capsys.readouterr().out
+    assert "submitted job" not in out and "wrote " in out and (tmp_path / "baseline.md").is_file()
+    log = (run / "train.log").read_text()
+    resumed = re.findall(r"resuming from step-\d+\.ckpt \(epoch \d+, iteration \d+, step (\d+)\)", log)
+    assert len(resumed) == 1 and int(resumed[0]) > 0, log        # kept its steps, not from step 0
+    manifest = json.loads((run / "run.json").read_text())
+    assert manifest["status"] == "trained" and manifest["steps"] == 4 * 12      # 4 epochs of 12 steps
+    assert json.loads((run / "job.json").read_text())["state"] == "finished"
+    err = (tmp_path / "jobs" / f"{job['job_id']}_0_log.err").read_text()
+    assert "Caught signal SIGUSR2" in err and "saving a checkpoint" in err     # then requeued: resumed above
+    # and a last call trains and submits nothing
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.count("  reuse  ") == 3 and "submitted job" not in out
