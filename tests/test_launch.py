@@ -108,6 +108,9 @@ def test_slurm_launcher_through_submitits_local_executor(synthetic_smoke_root, t
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "submitted job" not in out and out.count("not dispatched: ") == 3
+    assert main(["runs", "--results", str(tmp_path)]) == 0
+    listing = capsys.readouterr().out
+    assert listing.count(f" (job ") == 3 and ("queued (job" in listing or "training now (job" in listing)
 
     # preempt pn_vlad once it has a checkpoint: SIGUSR2 to the process that holds the run's lock
     _wait_for(lambda: any((run / "checkpoints").glob("step-*.ckpt")), 240, "pn_vlad's first checkpoint")
@@ -130,3 +133,24 @@ def test_slurm_launcher_through_submitits_local_executor(synthetic_smoke_root, t
     assert main(args) == 0
     out = capsys.readouterr().out
     assert out.count("  reuse  ") == 3 and "submitted job" not in out
+
+
+def test_slurm_dry_run_and_launcher_card(synthetic_smoke_root, tmp_path, capsys, monkeypatch):
+    """The card's resources, the options over them, in the --dry-run job list; without sbatch,
+    --slurm-executor slurm says where to run it."""
+    pytest.importorskip("submitit")
+    card = tmp_path / "slurm.yaml"
+    card.write_text("partition: gpu\ngpus: 1\ntime: '2:00:00'\nmem: 16G\noptions: {account: proj}\n")
+    base = _tables(synthetic_smoke_root, tmp_path, "--launcher", "slurm", "--launcher-card", str(card))
+    assert main([*base, "--slurm-mem", "32G", "--slurm-option", "qos=low", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "--launcher slurm: 3 jobs" in out
+    assert "partition gpu, gpus 1, mem 32G, time 120 min, --account=proj, --qos=low" in out
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))        # no sbatch
+    assert main(base) == 2
+    err = capsys.readouterr().err
+    assert "there is no sbatch on this machine" in err and "--slurm-executor local" in err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("partitions: gpu\n")
+    assert main([*base[:-1], str(bad)]) == 2
+    assert "unknown keys ['partitions']" in capsys.readouterr().err

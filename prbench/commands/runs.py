@@ -8,7 +8,8 @@ HELP = "list the stored runs (status, metrics, size) and remove stale ones"
 DESCRIPTION = """List the runs under results/runs/: method, protocol, profile, seed, status, where
 the weights come from (trained here, or given to prbench run --weights: the TensorFlow checkpoint
 or run they were imported from), the AR@1% of each evaluated set, size, and whether the run is
-stale (made by another code version: prbench run will not reuse it).
+stale (made by another code version: prbench run will not reuse it); a run that a job of
+--launcher slurm will train is "queued" or "training now", with the job id.
 
 examples:
   prbench runs
@@ -119,6 +120,7 @@ def resume_command(r, results: str | None) -> str:
 def run(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
+    from .._jobs import job_active, read_job
     from ..catalog import METHODS
     from ..errors import PrbenchError, UnknownNameError
     from ..paths import default_results_dir
@@ -165,8 +167,14 @@ def run(args: argparse.Namespace) -> int:
         if r.manifest.get("set_aside"):
             status += " (set aside by --retrain)"
         elif not r.ready:
-            status = "training now" if in_use(r) else "interrupted"
-            if status == "interrupted":
+            job = read_job(r.path)
+            where = f" (job {job['job_id']}, {job.get('cluster')})" if job else ""
+            if in_use(r):
+                status = "training now" + where
+            elif job_active(r.path):
+                status = "queued" + where       # submitted by --launcher slurm, not started yet
+            else:
+                status = "interrupted"
                 stopped.append(r)
         rows.append([r.run_id, r.method, r.protocol, r.manifest.get("profile", "?"), "–" if seed is None else seed,
                      status + (" (stale)" if stale(r) else ""), origin, _made_on(r), ", ".join(metrics) or "–",
@@ -189,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if stale(r):
                 doomed.append(r)
-            elif not r.ready:
+            elif not r.ready and not job_active(r.path):   # nor one a queued job will train
                 try:  # an unfinished run that another process is training is not removed
                     with store.lock(r, wait=False):
                         pass
