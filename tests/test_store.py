@@ -42,7 +42,8 @@ def test_the_code_version_covers_every_module_that_decides_a_result():
             "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",
             "data/prepare.py"} <= files
     assert not any(f.startswith(("commands/", "data/synthetic/", "tfbundle/")) for f in files)
-    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py", "progress.py"}
+    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py", "progress.py", "launch.py",
+                         "_jobs.py", "_slurm.py"}
 
 
 def test_code_version_names_the_package_version():
