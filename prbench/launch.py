@@ -326,10 +326,12 @@ def busy_reason(run) -> str:
     rec = read_job(run.path)
     if rec:
         return f"job {rec['job_id']} ({rec.get('cluster')}, submitted {rec.get('submitted')})"
-    try:
-        return (run.path / ".lock").read_text().strip() or "another process"
-    except OSError:
-        return "another process"
+    for name in (".lock.owner", ".lock"):       # PRBENCH_LOCK=file, else flock's
+        try:
+            return (run.path / name).read_text().strip() or "another process"
+        except OSError:
+            pass
+    return "another process"
 
 
 def format_jobs(specs: list[CellSpec], plans, launcher: Launcher) -> str:

@@ -14,7 +14,8 @@ sections, the profile, the training data hash, the seed and the code version), s
 reuses a finished run and resumes an unfinished one, and cells shared between tables are trained
 once. Every file is written atomically; a metrics file exists only once it is complete, and a run is
 "trained" only once the engine has returned. Two processes on one store take a lock per run
-(``fcntl.flock``), so no run is trained twice at the same time.
+(``fcntl.flock``, or with ``PRBENCH_LOCK=file`` an O_EXCL owner file: :mod:`prbench._filelock`), so
+no run is trained twice at the same time.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ log = logging.getLogger("prbench.store")
 #: run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
                    "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "atomic.py",
-                   "launch.py", "_jobs.py", "_slurm.py",
+                   "launch.py", "_jobs.py", "_slurm.py", "_filelock.py",
                    "progress.py", "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic",
                    "_cards")
 
@@ -242,7 +243,7 @@ class RunFolder:
         Only call it holding the run's lock: then no live writer owns them."""
         gone = []
         for p in sorted(self.path.rglob(".*")):
-            if p.name == ".lock" or not p.exists():
+            if p.name in (".lock", ".lock.owner") or not p.exists():
                 continue
             if p.is_file() and p.name.endswith(".tmp"):
                 p.unlink(missing_ok=True)
@@ -321,7 +322,20 @@ class RunStore:
 
     @contextlib.contextmanager
     def lock(self, run: RunFolder, *, wait: bool = True, poll: float = 2.0) -> Iterator[None]:
-        """Hold the run's lock; a second process waits (saying so) until the first is done."""
+        """Hold the run's lock; a second process waits (saying so) until the first is done.
+        ``PRBENCH_LOCK=file``: an ``O_EXCL`` owner file with a heartbeat instead of ``flock``, for
+        a shared filesystem whose locks do not reach other nodes (:mod:`prbench._filelock`)."""
+        kind = os.environ.get("PRBENCH_LOCK", "flock")
+        if kind not in ("flock", "file"):
+            raise PrbenchError(f"PRBENCH_LOCK={kind!r} is not a kind of run lock",
+                               hint="flock (the default: fcntl.flock on <run>/.lock) or file (an O_EXCL owner "
+                                    "file with a heartbeat, for filesystems without cross-node flock)")
+        if kind == "file":
+            from ._filelock import FileLock
+
+            with FileLock(run.path, run.run_id, wait=wait, poll=poll):
+                yield
+            return
         lock_path = run.path / ".lock"
         run.path.mkdir(parents=True, exist_ok=True)
         fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
