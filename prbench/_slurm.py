@@ -38,7 +38,7 @@ class CellJob(submitit.helpers.Checkpointable):
         from .train import TrainingInterrupted
         from .train.distributed import _Signals
 
-        usr = submitit.JobEnvironment._usr_sig() if hasattr(submitit.JobEnvironment, "_usr_sig") else signal.SIGUSR2
+        usr = submitit.JobEnvironment._usr_sig()      # SIGUSR2 unless SUBMITIT_PREEMPT_SIGNAL says otherwise
         requeue = signal.getsignal(usr)          # submitit's: checkpoint(), requeue, exit
         asked: list[int] = []
 

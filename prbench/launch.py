@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 from .errors import PrbenchError
 
@@ -354,4 +354,4 @@ def format_jobs(specs: list[CellSpec], plans, launcher: Launcher) -> str:
 
 
 __all__ = ["CellSpec", "Launcher", "LAUNCHERS", "add_launcher_arguments", "launcher_from_args", "job_threads",
-           "cell_specs", "train_cell", "run_local", "dispatch", "format_jobs", "asdict"]
+           "cell_specs", "train_cell", "run_local", "dispatch", "format_jobs"]
