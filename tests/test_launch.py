@@ -154,3 +154,22 @@ def test_slurm_dry_run_and_launcher_card(synthetic_smoke_root, tmp_path, capsys,
     bad.write_text("partitions: gpu\n")
     assert main([*base[:-1], str(bad)]) == 2
     assert "unknown keys ['partitions']" in capsys.readouterr().err
+
+
+def test_a_job_that_would_make_another_run_than_planned_stops_at_once(synthetic_smoke_root, tmp_path):
+    """A job computes its run id again (its device and threads are part of it); where it differs
+    from the submitting command's, it trains nothing and says why."""
+    from prbench.launch import CellSpec, train_cell
+
+    spec = CellSpec(str(synthetic_smoke_root), True, "smoke", str(tmp_path), "cpu", 1, "pn_vlad", "baseline",
+                    "smoke", ("train.epochs=1",), 0, "000000000000", ("synth-oxford",), describe="pn_vlad test")
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        with pytest.raises(Exception) as e:
+            train_cell(spec)
+    finally:
+        torch.set_num_threads(threads)       # a job sets its own; this test runs it in-process
+    assert "computes run" in str(e.value) and "000000000000" in str(e.value) and "--threads" in e.value.hint
+    assert not (tmp_path / "runs").exists() or not _run_ids(tmp_path)
