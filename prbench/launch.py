@@ -61,7 +61,7 @@ def add_launcher_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--slurm-gpus", type=int, default=None, metavar="N", help="GPUs per job")
     g.add_argument("--slurm-cpus", type=int, default=None, metavar="N", help="CPUs per job")
     g.add_argument("--slurm-time", default=None, metavar="TIME",
-                   help="time limit per job: minutes, or [D-]HH:MM[:SS] (default 240 minutes); a job that "
+                   help="time limit per job, as sbatch --time: minutes, HH:MM:SS or D-HH:MM:SS (default 240 minutes); a job that "
                         "runs out is requeued and resumes from its last checkpoint")
     g.add_argument("--slurm-mem", default=None, metavar="MEM", help="memory per job, as sbatch --mem (e.g. 32G)")
     g.add_argument("--slurm-option", action="append", default=[], metavar="KEY=VALUE",
@@ -153,20 +153,28 @@ def slurm_settings(args: argparse.Namespace) -> dict:
 
 
 def parse_minutes(value) -> float:
-    """``90``, ``"90"``, ``"1:30:00"``, ``"1-00:00:00"`` -> minutes."""
+    """A Slurm time limit in minutes: ``MM``, ``MM:SS``, ``HH:MM:SS``, ``D-HH``, ``D-HH:MM``,
+    ``D-HH:MM:SS`` (sbatch --time's forms)."""
     text = str(value).strip()
     try:
-        days, _, rest = text.rpartition("-") if "-" in text else ("0", "", text)
+        days, dash, rest = text.partition("-") if "-" in text else ("", "", text)
         parts = [float(x) for x in rest.split(":")]
-        if len(parts) == 1:
+        if dash:                              # D-HH[:MM[:SS]]
+            if len(parts) > 3:
+                raise ValueError
+            h, m, sec = (parts + [0.0, 0.0])[:3]
+            minutes = float(days) * 1440 + h * 60 + m + sec / 60
+        elif len(parts) == 1:
             minutes = parts[0]
-        elif len(parts) in (2, 3):
-            minutes = parts[0] * 60 + parts[1] + (parts[2] / 60 if len(parts) == 3 else 0)
+        elif len(parts) == 2:
+            minutes = parts[0] + parts[1] / 60
+        elif len(parts) == 3:
+            minutes = parts[0] * 60 + parts[1] + parts[2] / 60
         else:
             raise ValueError
-        minutes += float(days or 0) * 1440
     except ValueError:
-        raise PrbenchError(f"--slurm-time {value!r} is not a time", hint="minutes (240) or HH:MM:SS (4:00:00)") from None
+        raise PrbenchError(f"--slurm-time {value!r} is not a time",
+                           hint="minutes (240), HH:MM:SS (4:00:00) or D-HH:MM:SS (1-00:00:00), as sbatch --time") from None
     if minutes <= 0:
         raise PrbenchError(f"--slurm-time must be positive, got {value!r}")
     return minutes

@@ -173,3 +173,11 @@ def test_a_job_that_would_make_another_run_than_planned_stops_at_once(synthetic_
         torch.set_num_threads(threads)       # a job sets its own; this test runs it in-process
     assert "computes run" in str(e.value) and "000000000000" in str(e.value) and "--threads" in e.value.hint
     assert not (tmp_path / "runs").exists() or not _run_ids(tmp_path)
+
+
+@pytest.mark.parametrize("text, minutes", [("90", 90), (45, 45), ("1:30", 1.5), ("4:00:00", 240),
+                                           ("1-00:00:00", 1440), ("2-12", 3600), ("0-1:30", 90)])
+def test_slurm_time_reads_sbatchs_forms(text, minutes):
+    from prbench.launch import parse_minutes
+
+    assert parse_minutes(text) == pytest.approx(minutes)
