@@ -101,6 +101,7 @@ def submit_and_collect(launcher, args, store, runner, pairs, busy) -> bool:
         for spec, plan in pairs:
             e = plan.experiment
             run_ = plan.run if plan.run is not None else runner.open(e, e.card(), plan.identity)
+            ex.update_parameters(name=f"prbench-{spec.method}-{spec.run_id[:6]}")
             job = ex.submit(CellJob(), spec)
             write_job(run_.path, {"job_id": str(job.job_id), "cluster": launcher.slurm["executor"],
                                   "folder": str(folder), "host": socket.gethostname(), "submitted": _now(),

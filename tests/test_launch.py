@@ -3,6 +3,7 @@ the launcher options refuse bad values with the fix (prbench/launch.py)."""
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -181,3 +182,23 @@ def test_slurm_time_reads_sbatchs_forms(text, minutes):
     from prbench.launch import parse_minutes
 
     assert parse_minutes(text) == pytest.approx(minutes)
+
+
+def test_the_sbatch_script_carries_the_resources(tmp_path, monkeypatch):
+    """What submitit would hand to sbatch (a stand-in srun on PATH; nothing is submitted)."""
+    pytest.importorskip("submitit")
+    from prbench._slurm import executor
+    from prbench.launch import Launcher
+
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    for tool in ("srun", "sbatch"):
+        (bin_ / tool).write_text("#!/bin/sh\necho 'Submitted batch job 1'\n")
+        (bin_ / tool).chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_}{os.pathsep}{os.environ['PATH']}")
+    sl = {"partition": "gpu", "gpus": 1, "cpus": 8, "time": 720.0, "mem": "32G",
+          "options": {"account": "proj"}, "executor": "slurm"}
+    text = executor(Launcher("slurm", 1, sl), tmp_path / "jobs")._executor._make_submission_file_text("cmd", "u")
+    for line in ("--partition=gpu", "--gpus-per-node=1", "--cpus-per-task=8", "--time=720", "--mem=32G",
+                 "--account=proj", "--signal=USR2@"):
+        assert f"#SBATCH {line}" in text
