@@ -111,7 +111,7 @@ def test_slurm_launcher_through_submitits_local_executor(synthetic_smoke_root, t
     assert "submitted job" not in out and out.count("not dispatched: ") == 3
     assert main(["runs", "--results", str(tmp_path)]) == 0
     listing = capsys.readouterr().out
-    assert listing.count(f" (job ") == 3 and ("queued (job" in listing or "training now (job" in listing)
+    assert listing.count(" (job ") == 3 and ("queued (job" in listing or "training now (job" in listing)
 
     # preempt pn_vlad once it has a checkpoint: SIGUSR2 to the process that holds the run's lock
     _wait_for(lambda: any((run / "checkpoints").glob("step-*.ckpt")), 240, "pn_vlad's first checkpoint")

@@ -12,12 +12,12 @@ ROOT = Path(prbench.__file__).parent
 
 #: docs/code-layout.md, top to bottom: a module may import its own layer and the ones before it
 LAYERS = [
-    ("foundations", {"errors", "atomic", "paths", "progress"}),
+    ("foundations", {"errors", "atomic", "paths", "progress", "_filelock"}),
     ("registries", {"registry", "cards", "plugins", "catalog", "specs"}),
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "losses", "mining", "weights", "tfbundle", "tfimport"}),
     ("training and evaluation", {"train", "embed", "evaluate"}),
-    ("experiments", {"store", "runner", "tables", "regress", "launch", "_slurm"}),
+    ("experiments", {"store", "runner", "tables", "regress", "launch", "_slurm", "_jobs"}),
     ("command line", {"cli", "commands"}),
 ]
 
@@ -26,7 +26,7 @@ def layer_of(module: str) -> int | None:
     parts = module.split(".")
     if parts[0] != "prbench" or len(parts) == 1:
         return None
-    return next((i for i, (_, tops) in enumerate(LAYERS) if parts[1] in tops), -1)
+    return next((i for i, (_, tops) in enumerate(LAYERS) if parts[1] in tops), None)   # None: unplaced
 
 
 def imports(path: Path) -> list[tuple[str, int]]:
