@@ -255,7 +255,9 @@ def _spawn_cell(spec: CellSpec) -> dict:
     """The local launcher's process: quiet, one run."""
     import multiprocessing
 
-    os.environ["PRBENCH_NO_PROGRESS"] = "1"
+    from .progress import ENV_VAR
+
+    os.environ[ENV_VAR] = "1"
     # a spawned process inherits "spawn" as its default start method; the data loader's workers
     # want the platform's own (as in a command started from the shell)
     multiprocessing.set_start_method(None, force=True)
