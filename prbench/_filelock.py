@@ -28,14 +28,21 @@ STALE_S = 300.0
 OWNER_FILE = ".lock.owner"
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host still runs (a zombie has exited; a process of another
+    user counts as alive)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        pass
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    return not Path("/proc").is_dir()
 
 
 class FileLock:
@@ -65,7 +72,7 @@ class FileLock:
             return None
         info = self.holder() or {}
         if info.get("host") == socket.gethostname() and isinstance(info.get("pid"), int) \
-                and info["pid"] != os.getpid() and not _alive(info["pid"]):
+                and info["pid"] != os.getpid() and not pid_alive(info["pid"]):
             return st
         return st if time.time() - st.st_mtime > self.stale else None
 

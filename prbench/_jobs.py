@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import socket
 from pathlib import Path
+
+from ._filelock import pid_alive
 
 log = logging.getLogger("prbench.launch")
 
@@ -55,7 +56,7 @@ def job_state(record: dict) -> str:
     if record.get("cluster") == "local":
         if record.get("host") != socket.gethostname():
             return "UNKNOWN"
-        return "RUNNING" if _pid_alive(int(record["job_id"])) else "GONE"
+        return "RUNNING" if pid_alive(int(record["job_id"])) else "GONE"
     try:
         import submitit
 
@@ -72,18 +73,3 @@ def job_state(record: dict) -> str:
 def job_active(run_path: Path) -> bool:
     rec = read_job(run_path)
     return rec is not None and rec.get("state") not in ("finished", "failed") and job_state(rec) in ACTIVE
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")    # a zombie has exited
-    except OSError:
-        pass
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return not Path("/proc").is_dir()
