@@ -153,6 +153,18 @@ def test_ensure_tree_generates_once_under_the_data_home(tmp_path, monkeypatch):
     # non-default knobs get their own folder
     other = synthetic.ensure_tree("smoke", seed=3, pose_error=2.0)
     assert other.parent.name.startswith("smoke-seed3-") and other != root
+    # a tree made before the relief knob existed (no "relief" in its manifest) was made without
+    # relief: it is kept, and its folder name is the one it had
+    n = len(made)
+    info = json.loads((root / synthetic.MANIFEST).read_text())
+    del info["knobs"]["relief"]
+    (root / synthetic.MANIFEST).write_text(json.dumps(info))
+    assert synthetic.ensure_tree("smoke", seed=3) == root and len(made) == n
+    from prbench.atomic import stable_hash
+    before = {k: v for k, v in synthetic.knob_defaults().items() if k != "relief"}
+    assert other.parent.name == "smoke-seed3-" + stable_hash({**before, "pose_error": 2.0}, 8)
+    relief = synthetic.ensure_tree("smoke", seed=3, relief=1.0)
+    assert relief.parent.name not in (root.parent.name, other.parent.name) and len(made) == n + 1
 
 
 def test_preview_renders_a_png(synthetic_smoke_root, tmp_path):

@@ -182,3 +182,34 @@ def test_build_submap_fills_a_short_voxel_count_with_raw_points():
     assert info["voxels"] <= 100
     # the centroid is that of the downsampled-and-filled cloud, in metres
     assert np.abs(centroid).max() < 10.0
+
+
+# -- the world: facade relief ---------------------------------------------------------------------
+
+def test_facade_relief_stands_on_the_street_face_of_its_own_building():
+    from prbench.data.synthetic.world import _Builder, _facade
+
+    u, nrm = np.array([0.6, 0.8]), np.array([-0.8, 0.6])
+    p0, w, h, front = np.array([10.0, -5.0]), 18.0, 16.0, 7.5
+    kinds, n_designs = set(), 0
+    for k in range(60):
+        for side in (1.0, -1.0):
+            B = _Builder()
+            _facade(B, np.random.default_rng(k), 1.0, p0, u, nrm, side, w, h, front, B.ALWAYS)
+            boxes = np.array(B.boxes).reshape(-1, 8)
+            n_designs += len(boxes) > 0
+            for cx, cy, ux, uy, hx, hy, z0, z1 in boxes:
+                rel = np.array([cx, cy]) - p0
+                along, out = rel @ u, rel @ nrm * side
+                assert (ux, uy) == (u[0], u[1])
+                assert out + hy == pytest.approx(front)            # its back on the face
+                assert 0.1 <= 2 * hy <= 2 * 0.5 * 2.0 + 1e-9          # at most 2 m proud (a cornice)
+                assert -1e-9 <= along - hx and along + hx <= w + 1e-9  # within the frontage
+                assert 0.0 <= z0 < z1 <= h
+                kinds.add("pilaster" if z1 - z0 > 3 else "course" if 2 * hx > w - 1e-9 else "balcony")
+    assert kinds == {"pilaster", "course", "balcony"}
+    assert n_designs > 60                          # most faces get something when the share is 1
+    B = _Builder()
+    for k in range(20):
+        _facade(B, np.random.default_rng(k), 0.0, p0, u, nrm, 1.0, w, h, front, B.ALWAYS)
+    assert B.boxes == []                            # share 0: plain box facades

@@ -62,7 +62,7 @@ def _check_knobs(knobs: dict) -> dict[str, float]:
             raise PrbenchError(f"synthetic knob {name} must be a number, got {value!r}") from None
         if not v >= 0.0 or v == float("inf"):
             raise PrbenchError(f"synthetic knob {name} must be a finite number >= 0, got {value!r}")
-        if name in ("seasonal", "partial_runs", "dropout") and v > 1.0:
+        if name in ("seasonal", "partial_runs", "dropout", "relief") and v > 1.0:
             raise PrbenchError(f"synthetic knob {name} is a share in [0, 1], got {value!r}")
         out[name] = v
     return out
@@ -117,7 +117,7 @@ def _world(name: str, size: str, seed: int, knobs: dict):
     plans = _plans(spec, "full", knobs["partial_runs"])
     days = (day_number(plans[0].start), day_number(plans[-1].start))
     return build_world(STYLES[spec.style], _layout(name), seed, spec.set_id, days,
-                       knobs["construction"], route_length=spec.route[size])
+                       knobs["construction"], route_length=spec.route[size], relief=knobs["relief"])
 
 
 def _jobs(out_root: Path, size: str, seed: int, knobs: dict, sets: Iterable[str]):
@@ -244,11 +244,19 @@ def _indexed_job(item):
     return i, run_job(job)
 
 
+#: knobs added since generator 1, with the value every tree made before them was made with: a
+#: manifest without one means that value, and it stays out of the folder's knob hash
+LATER_KNOBS = {"relief": 0.0}
+
+
 def tree_info(root: str | os.PathLike) -> dict | None:
     """The manifest of a synthetic ``benchmark_datasets`` folder (None for a real tree)."""
     path = Path(root) / MANIFEST
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        info = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(info, dict) and isinstance(info.get("knobs"), dict):
+            info["knobs"] = {**LATER_KNOBS, **info["knobs"]}
+        return info
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as e:
@@ -272,7 +280,7 @@ def default_tree(size: str = "cpu", seed: int = 0, **knobs: float) -> Path:
     full = _check_knobs(knobs)
     tag = f"{size}-seed{seed}"
     if full != knob_defaults():
-        tag += "-" + stable_hash(full, 8)
+        tag += "-" + stable_hash({k: v for k, v in full.items() if LATER_KNOBS.get(k, -1.0) != v}, 8)
     return data_home() / "synthetic" / tag / "benchmark_datasets"
 
 

@@ -2,7 +2,8 @@
 
 A world is a street grid (irregular spacings, jittered intersections, rotated) with one long route
 through it, and solid primitives along the streets near the route: buildings of varied footprint
-and height (with roof steps, bays, wings, towers), walls, fences and hedges, trees (porous crowns
+and height (with roof steps, bays, wings, towers, and street faces of their own design: cornices,
+pilasters, balconies), walls, fences and hedges, trees (porous crowns
 whose foliage follows the seasons), poles, lamps and signs, parking slots, and construction sites
 whose state depends on the date. The street grid and the route are fixed per set (they do not
 depend on the user's seed) so that the dataset cards can name test boxes on the route; everything
@@ -54,6 +55,7 @@ class Style:
     repeat: float = 0.2                 # share of buildings copied from a street side's templates
     tree_jitter: float = 0.5            # street trees every tree_every * (1 +- tree_jitter)
     lanes: int = 1                      # lanes per direction (a run keeps to one of them)
+    relief: float = 0.0                 # share of buildings whose street face has relief (_facade)
 
 
 STYLES = {
@@ -63,14 +65,14 @@ STYLES = {
                     lot_weights={"building": 0.82, "gap": 0.07, "park": 0.05, "wall": 0.06},
                     width=(6, 22), depth=(10, 20), height=(7, 22), setback=(0.0, 1.5),
                     spacing=(0.0, 1.5), tree_every=45, pole_every=28, park_occupancy=0.5,
-                    pedestrians_per_km=40, traffic_per_km=8, repeat=0.2),
+                    pedestrians_per_km=40, traffic_per_km=8, repeat=0.2, relief=0.85),
     # a campus: large faculty buildings set back behind lawns, groups of trees, parking lots
     "university": Style(block=(120, 220), jitter=15, road_half=(5.0, 7.0), sidewalk=3.0,
                         lot_weights={"building": 0.45, "gap": 0.15, "park": 0.28, "parking": 0.12},
                         width=(25, 70), depth=(15, 35), height=(8, 26), setback=(8, 22),
                         spacing=(4, 20), tree_every=18, pole_every=32, park_occupancy=0.55,
                         parking=False, pedestrians_per_km=30, traffic_per_km=4, repeat=0.4,
-                        lanes=2),
+                        lanes=2, relief=0.5),
     # residential streets: detached houses behind front gardens, hedges, fences and walls, many
     # trees and bushes, cars on driveways and along the kerb
     "residential": Style(block=(70, 120), jitter=10, road_half=(3.5, 5.5), sidewalk=2.0,
@@ -85,7 +87,7 @@ STYLES = {
                       width=(20, 50), depth=(18, 32), height=(8, 20), setback=(1, 6),
                       spacing=(0, 8), tree_every=40, pole_every=22, park_occupancy=0.3,
                       tower=0.7, tower_height=(40, 150), pedestrians_per_km=50, traffic_per_km=12,
-                      parking=False, repeat=0.4, lanes=2),
+                      parking=False, repeat=0.4, lanes=2, relief=0.6),
 }
 
 
@@ -247,7 +249,7 @@ def _frame(a: np.ndarray, b: np.ndarray):
 
 
 def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback, offset, days,
-              height=None):
+              height=None, relief=1.0):
     """One building whose street face is ``offset + setback`` from the street's centre line."""
     ux, uy = float(u[0]), float(u[1])
     h = height if height is not None else _skewed(rng, style.height)
@@ -277,6 +279,7 @@ def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback,
         ww = w * rng.uniform(0.3, 0.5)
         wc = p0 + u * rng.uniform(ww / 2, w - ww / 2) + nrm * side * (front + dep + 8)
         B.box(wc[0], wc[1], ux, uy, ww / 2, 8.0, 0.0, h * rng.uniform(0.6, 1.0), days)
+    _facade(B, rng, style.relief * relief, p0, u, nrm, side, w, h, front, days)
     if rng.random() < 0.3 and w > 6:  # a bay window or a porch on the street face
         bw = rng.uniform(2.0, 4.0)
         bc = p0 + u * rng.uniform(bw / 2, w - bw / 2) + nrm * side * (front - 0.4)
@@ -285,6 +288,45 @@ def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback,
         aw = rng.uniform(3.0, min(w, 10.0))
         ac = p0 + u * rng.uniform(aw / 2, w - aw / 2 + 1e-9) + nrm * side * (front - 0.8)
         B.box(ac[0], ac[1], ux, uy, aw / 2, 0.8, 2.6, 3.0, days)
+
+
+def _facade(B: _Builder, rng, share: float, p0, u, nrm, side, w, h, front, days):
+    """The relief of a street face, a design of its own per building: string courses or cornices
+    at its storey lines, pilasters at its bay rhythm, balconies in some of its bays. Real facades
+    differ building by building in exactly these (storey height, bay width, what projects and by
+    how much); a plain box would make every facade the same plane. ``share``: the probability that
+    this face has relief at all (0: no draw at all, so the world is the one without relief)."""
+    if share <= 0.0 or rng.random() >= share:
+        return
+    ux, uy = float(u[0]), float(u[1])
+    storey = rng.uniform(2.9, 4.2)
+    bay = rng.uniform(2.4, 5.5)
+    bays = max(1, int(w / bay))
+    bay = w / bays
+    def proud(s0, s1, d, z0, z1):    # a block standing d proud of the face, from s0 to s1 along it
+        c = p0 + u * (0.5 * (s0 + s1)) + nrm * side * (front - 0.5 * d)
+        B.box(c[0], c[1], ux, uy, 0.5 * (s1 - s0), 0.5 * d, z0, z1, days)
+    if rng.random() < 0.6:           # string courses / a cornice at every storey line
+        d, t = rng.uniform(0.15, 0.5), rng.uniform(0.2, 0.5)
+        z = storey
+        while z < h - 0.5:
+            proud(0.0, w, d, z - t, z)
+            z += storey
+        proud(0.0, w, d * rng.uniform(1.2, 2.0), h - t, h)
+    if rng.random() < 0.4:           # pilasters between the bays
+        d, pw = rng.uniform(0.15, 0.45), rng.uniform(0.35, 0.8)
+        z0 = 0.0 if rng.random() < 0.5 else storey
+        for k in range(bays + 1):
+            s0 = min(max(k * bay - pw / 2, 0.0), w - pw)
+            proud(s0, s0 + pw, d, z0, h)
+    if rng.random() < 0.3 and h > 2 * storey:    # balconies in some bays of the upper storeys
+        d, every = rng.uniform(0.7, 1.4), rng.uniform(0.3, 1.0)
+        z = storey
+        while z < h - storey:
+            for k in range(bays):
+                if rng.random() < every:
+                    proud(k * bay + 0.3, (k + 1) * bay - 0.3, d, z, z + 1.0)
+            z += storey
 
 
 def _near_route(segments, dense: np.ndarray, radius: float) -> np.ndarray:
@@ -301,9 +343,10 @@ def _near_route(segments, dense: np.ndarray, radius: float) -> np.ndarray:
 
 
 def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tuple[float, float],
-                construction_per_km: float, route_length: float | None = None) -> World:
+                construction_per_km: float, route_length: float | None = None, relief: float = 1.0) -> World:
     """Fill the streets of ``layout`` with objects (depends on ``seed``).
 
+    ``relief`` scales the style's share of buildings whose street face has relief (:func:`_facade`).
     Only streets within sensor reach of the first ``route_length`` metres of the route are
     filled. Each street draws from its own seed, so a shorter route sees exactly the same world
     as a longer one where they overlap.
@@ -364,7 +407,8 @@ def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tupl
                     if w < max(4.0, style.width[0] * 0.5):
                         break
                     b0 = len(B.boxes)
-                    _building(B, b_rng, style, p0, u, nrm, side, w, dep, setback, offset, B.ALWAYS, height=h)
+                    _building(B, b_rng, style, p0, u, nrm, side, w, dep, setback, offset, B.ALWAYS, height=h,
+                              relief=relief)
                     if on_route and rng.random() < p_site:
                         sites.append((p0.copy(), u, nrm, side, w, dep, setback, offset, b0, len(B.boxes),
                                       rng.random(), rng.random(), int(rng.integers(0, 2**62))))
@@ -443,7 +487,7 @@ def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tupl
         B.box(crane[0], crane[1], ux, uy, 0.8, 0.8, 0.0, rng.uniform(25, 45), (d0, d1))
         # and a new building afterwards, of another height
         _building(B, rng, style, p0, u, nrm, side, w, dep, setback * 0.5, offset, (d1, 1e9),
-                  height=_skewed(rng, style.height))
+                  height=_skewed(rng, style.height), relief=relief)
 
     prims = Primitives(np.array(B.boxes), np.array(B.cyls), np.array(B.ells))
     box_days = np.array(B.box_days, dtype=np.float64).reshape(-1, 2)
