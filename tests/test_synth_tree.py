@@ -208,3 +208,12 @@ def test_handcrafted_recall_sees_the_points_a_profile_keeps(synthetic_smoke_root
     assert got["num_points"] == 256 and got["recall@1"] == pytest.approx(want["recall@1"])
     full = handcrafted_recall(synthetic_smoke_root, "synth-oxford", "histogram", runs=runs, centres=[])
     assert full["num_points"] == 4096 and full["recall@1"] != got["recall@1"]
+    # descriptor parameters: the local-shape bag at another radius
+    from prbench.data.synthetic.difficulty import local_shape_descriptor
+    wide = handcrafted_recall(synthetic_smoke_root, "synth-oxford", "local_shape", runs=runs, centres=[],
+                              num_points=256, radius=0.3)
+    desc = [np.array([local_shape_descriptor(load_cloud(synthetic_smoke_root / spec.folder / run / spec.test_folder
+                                                        / f"{t}.bin", 256), radius=0.3)
+                      for t in read_locations(synthetic_smoke_root / spec.folder / run / spec.test_csv)["timestamp"]])
+            for run in runs]
+    assert wide["radius"] == 0.3 and wide["recall@1"] == pytest.approx(recall_over_pairs(desc, xy, desc, xy)["recall@1"])

@@ -25,6 +25,7 @@ better than these and should not saturate), not part of the benchmark.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -135,11 +136,12 @@ def recall_over_pairs(db_desc, db_xy, q_desc, q_xy, radius: float = 25.0) -> dic
 
 def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar",
                        runs: list[str] | None = None, centres=None, half_width: float = 150.0,
-                       num_points: int = 4096) -> dict:
+                       num_points: int = 4096, **params) -> dict:
     """Recall of a hand-crafted descriptor on one set of a benchmark tree (test folders).
 
     ``num_points``: the points per submap the descriptor sees, reduced as a profile with that
-    many points reduces them (:mod:`prbench.data.subsample`).
+    many points reduces them (:mod:`prbench.data.subsample`). ``params`` go to the descriptor
+    (``radius=0.07`` for ``local_shape``: the scale of the shapes it bags).
 
     ``runs`` default to the card's test runs present in the tree; queries are the submaps inside
     the boxes ``centres`` (``[[northing, easting], ...]``, default the card's; empty: every
@@ -167,6 +169,8 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
         centres = card["test_region"]["centres"]
         half_width = float(card["test_region"]["half_width"])
     fn = DESCRIPTORS[descriptor]
+    if params:
+        fn = functools.partial(fn, **params)
     db_desc, db_xy, q_desc, q_xy = [], [], [], []
     for run in runs:
         rows = (base / run / spec.test_csv).read_text().splitlines()[1:]
@@ -184,7 +188,8 @@ def handcrafted_recall(root: str | Path, dataset: str, descriptor: str = "polar"
         q_desc.append(desc[inside])
         q_xy.append(xy[inside])
     out = recall_over_pairs(db_desc, db_xy, q_desc, q_xy)
-    out.update({"dataset": dataset, "descriptor": descriptor, "num_points": int(num_points), "runs": len(runs),
+    out.update({"dataset": dataset, "descriptor": descriptor, "num_points": int(num_points), **params,
+                "runs": len(runs),
                 "queries": int(sum(len(q) for q in q_desc)),
                 "database": int(sum(len(d) for d in db_desc))})
     return out
