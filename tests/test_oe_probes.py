@@ -21,8 +21,10 @@ def cloud(seed=0, n=256):
 def test_radius_scaling_is_a_reparameterisation_of_point_oe():
     torch.manual_seed(0)
     plain = PointOE(32, **SMALL).eval()
+    torch.manual_seed(0)
     scaled = oe_probes.PointOERadiusScaled(32, **SMALL).eval()
-    scaled.load_state_dict(plain.state_dict())
+    for a, b in zip(plain.state_dict().values(), scaled.state_dict().values()):
+        assert torch.equal(a, b)                  # PointOE's initial weights, seed for seed
     x = cloud()
     assert not torch.allclose(plain(x), scaled(x), atol=1e-3)     # another parameterisation
     with torch.no_grad():      # the first merge's xyz columns (both taps) absorb each unit's radius

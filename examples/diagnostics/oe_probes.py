@@ -17,52 +17,46 @@ can be trained with one of them through ``--set model.backbone.name=...``:
 
 from __future__ import annotations
 
-import torch
-
 from prbench.catalog import BLOCKS
-from prbench.nn.layers import relu_l2_normalize
-from prbench.nn.orientation import OrientationEncoding, PointOE, octant_nearest, s8n_select
+from prbench.nn.orientation import OrientationEncoding, PointOE
 
 __all__ = ["PointOEWithPosition", "PointOERadiusScaled"]
 
 
-class _Probe(PointOE):
-    def _inputs(self, points: torch.Tensor, unit: int):
-        """(xyz the unit groups, the features it starts from for unit 0)"""
-        raise NotImplementedError
+class _PositionUnit(OrientationEncoding):
+    """An OE unit that groups the neighbours' absolute xyz as their features (3 channels)."""
 
-    def forward(self, points: torch.Tensor) -> torch.Tensor:
-        b, n, _ = points.shape
-        nearest = octant_nearest(points, max(self.radii))
-        index = {r: s8n_select(nearest, r) for r in sorted(set(self.radii))}
-        f = None
-        last = len(self.units) - 1
-        for i, (unit, conv) in enumerate(zip(self.units, self.convs)):
-            xyz, start = self._inputs(points, i)
-            f = unit(xyz, start if i == 0 else f, index[unit.radius])
-            if i < last:
-                f = conv(f.view(b * n, -1)).view(b, n, -1)
-            else:
-                f = relu_l2_normalize(conv.dense(f.view(b * n, -1))).view(b, n, self.out_dim)
-        return f
+    def __init__(self, out_channels: int, radius: float):
+        super().__init__(3, out_channels, radius)
+
+    def forward(self, xyz, features, index):
+        return super().forward(xyz, xyz, index)
+
+
+class _RadiusScaledUnit(OrientationEncoding):
+    """An OE unit that groups ``(x_j - x_i) / r``: the unit is linear in xyz, so scaling its
+    input scales the relative coordinates."""
+
+    def forward(self, xyz, features, index):
+        return super().forward(xyz / self.radius, features, index)
 
 
 @BLOCKS.register("point_oe_xyz")
-class PointOEWithPosition(_Probe):
+class PointOEWithPosition(PointOE):
     """PointOE whose first unit groups ``[x_j - x_i, x_j]`` (relative and absolute xyz)."""
 
     def __init__(self, out_dim: int = 1024, **kw):
         super().__init__(out_dim, **kw)
         first = self.units[0]
-        self.units[0] = OrientationEncoding(3, first.out_channels, first.radius)
-
-    def _inputs(self, points, unit):
-        return points, points
+        self.units[0] = _PositionUnit(first.out_channels, first.radius)
 
 
 @BLOCKS.register("point_oe_rnorm")
-class PointOERadiusScaled(_Probe):
+class PointOERadiusScaled(PointOE):
     """PointOE grouping ``(x_j - x_i) / r`` in the unit of radius ``r``."""
 
-    def _inputs(self, points, unit):
-        return points / self.units[unit].radius, None
+    def __init__(self, out_dim: int = 1024, **kw):
+        super().__init__(out_dim, **kw)
+        for i, u in enumerate(self.units):     # PointOE's own initial weights, regrouped
+            self.units[i] = _RadiusScaledUnit(u.in_channels, u.out_channels, u.radius)
+            self.units[i].load_state_dict(u.state_dict())
