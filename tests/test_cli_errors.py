@@ -51,3 +51,18 @@ def test_train_under_torchrun_without_out_is_refused(monkeypatch, capsys):
     assert main(["train", "--method", "pn_vlad", "--profile", "smoke", "--synthetic"]) == 2
     err = capsys.readouterr().err
     assert "needs --out DIR" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", sorted(__import__("prbench.cli", fromlist=["COMMANDS"]).COMMANDS))
+def test_every_commands_help_renders(command, capsys):
+    # argparse formats help lazily: a stray "%" in an option's text only fails here
+    from prbench import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main([command, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: prbench " + command)
+    if command == "synth":
+        from prbench.data.synthetic.knobs import KNOBS
+        assert all("--" + k.replace("_", "-") in out for k in KNOBS)
