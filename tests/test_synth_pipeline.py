@@ -213,3 +213,23 @@ def test_facade_relief_stands_on_the_street_face_of_its_own_building():
     for k in range(20):
         _facade(B, np.random.default_rng(k), 0.0, p0, u, nrm, 1.0, w, h, front, B.ALWAYS)
     assert B.boxes == []                            # share 0: plain box facades
+
+
+def test_the_relief_knob_reaches_the_world_and_zero_is_the_world_without_it():
+    from prbench.data import synthetic
+
+    def boxes(relief):
+        knobs = {**synthetic.knob_defaults(), "relief": relief}
+        return synthetic._world("synth-oxford", "smoke", 0, knobs).prims.boxes
+
+    plain, relief = boxes(0.0), boxes(1.0)
+    assert len(relief) > 1.5 * len(plain)          # most of Oxford's street faces get relief
+    # off, no draw is made: the world is the one built before the knob existed (its default call)
+    from prbench.data.synthetic.sets import SETS, run_plans
+    from prbench.data.synthetic.world import STYLES, build_world, day_number
+    spec = SETS["synth-oxford"]
+    plans = run_plans(spec, "full", synthetic.knob_defaults()["partial_runs"])
+    days = (day_number(plans[0].start), day_number(plans[-1].start))
+    before = build_world(STYLES[spec.style], synthetic._layout("synth-oxford"), 0, spec.set_id, days,
+                         synthetic.knob_defaults()["construction"], route_length=spec.route["smoke"])
+    np.testing.assert_array_equal(before.prims.boxes, plain)

@@ -280,7 +280,8 @@ def default_tree(size: str = "cpu", seed: int = 0, **knobs: float) -> Path:
     full = _check_knobs(knobs)
     tag = f"{size}-seed{seed}"
     if full != knob_defaults():
-        tag += "-" + stable_hash({k: v for k, v in full.items() if LATER_KNOBS.get(k, -1.0) != v}, 8)
+        hashed = {k: v for k, v in full.items() if not (k in LATER_KNOBS and v == LATER_KNOBS[k])}
+        tag += "-" + stable_hash(hashed, 8)
     return data_home() / "synthetic" / tag / "benchmark_datasets"
 
 

@@ -249,7 +249,7 @@ def _frame(a: np.ndarray, b: np.ndarray):
 
 
 def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback, offset, days,
-              height=None, relief=1.0):
+              height=None, relief=0.0):
     """One building whose street face is ``offset + setback`` from the street's centre line."""
     ux, uy = float(u[0]), float(u[1])
     h = height if height is not None else _skewed(rng, style.height)
@@ -343,7 +343,7 @@ def _near_route(segments, dense: np.ndarray, radius: float) -> np.ndarray:
 
 
 def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tuple[float, float],
-                construction_per_km: float, route_length: float | None = None, relief: float = 1.0) -> World:
+                construction_per_km: float, route_length: float | None = None, relief: float = 0.0) -> World:
     """Fill the streets of ``layout`` with objects (depends on ``seed``).
 
     ``relief`` scales the style's share of buildings whose street face has relief (:func:`_facade`).
