@@ -153,18 +153,21 @@ def test_ensure_tree_generates_once_under_the_data_home(tmp_path, monkeypatch):
     # non-default knobs get their own folder
     other = synthetic.ensure_tree("smoke", seed=3, pose_error=2.0)
     assert other.parent.name.startswith("smoke-seed3-") and other != root
-    # a tree made before the relief knob existed (no "relief" in its manifest) was made without
-    # relief: it is kept, and its folder name is the one it had
+    from prbench.atomic import stable_hash
+    assert other.parent.name == "smoke-seed3-" + stable_hash(
+        {**synthetic.knob_defaults(), "pose_error": 2.0}, 8)
+    # a tree of generator 1, made before the relief knob existed (no "relief" in its manifest),
+    # reads as made without relief, and is regenerated in place: relief is on since generator 2
     n = len(made)
     info = json.loads((root / synthetic.MANIFEST).read_text())
     del info["knobs"]["relief"]
-    (root / synthetic.MANIFEST).write_text(json.dumps(info))
-    assert synthetic.ensure_tree("smoke", seed=3) == root and len(made) == n
-    from prbench.atomic import stable_hash
-    before = {k: v for k, v in synthetic.knob_defaults().items() if k != "relief"}
-    assert other.parent.name == "smoke-seed3-" + stable_hash({**before, "pose_error": 2.0}, 8)
-    relief = synthetic.ensure_tree("smoke", seed=3, relief=1.0)
-    assert relief.parent.name not in (root.parent.name, other.parent.name) and len(made) == n + 1
+    (root / synthetic.MANIFEST).write_text(json.dumps({**info, "generator_version": 1}))
+    assert synthetic.tree_info(root)["knobs"]["relief"] == 0.0
+    assert synthetic.ensure_tree("smoke", seed=3) == root and made[-1] == ("smoke", 3, True)
+    assert synthetic.tree_info(root)["knobs"]["relief"] == 1.0
+    # generator 1's plain world is still there, in a folder of its own
+    plain = synthetic.ensure_tree("smoke", seed=3, relief=0.0)
+    assert plain.parent.name not in (root.parent.name, other.parent.name) and len(made) == n + 2
 
 
 def test_preview_renders_a_png(synthetic_smoke_root, tmp_path):

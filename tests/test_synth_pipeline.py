@@ -224,12 +224,19 @@ def test_the_relief_knob_reaches_the_world_and_zero_is_the_world_without_it():
 
     plain, relief = boxes(0.0), boxes(1.0)
     assert len(relief) > 1.5 * len(plain)          # most of Oxford's street faces get relief
-    # off, no draw is made: the world is the one built before the knob existed (its default call)
+    # the knob is what build_world is given: its default (1, since generator 2) and 0, generator
+    # 1's world, for which no draw is made (the smoke tree at relief 0 was checked byte for byte
+    # against generator 1's)
     from prbench.data.synthetic.sets import SETS, run_plans
     from prbench.data.synthetic.world import STYLES, build_world, day_number
     spec = SETS["synth-oxford"]
     plans = run_plans(spec, "full", synthetic.knob_defaults()["partial_runs"])
     days = (day_number(plans[0].start), day_number(plans[-1].start))
-    before = build_world(STYLES[spec.style], synthetic._layout("synth-oxford"), 0, spec.set_id, days,
-                         synthetic.knob_defaults()["construction"], route_length=spec.route["smoke"])
-    np.testing.assert_array_equal(before.prims.boxes, plain)
+
+    def world(**kw):
+        return build_world(STYLES[spec.style], synthetic._layout("synth-oxford"), 0, spec.set_id, days,
+                           synthetic.knob_defaults()["construction"], route_length=spec.route["smoke"], **kw)
+
+    np.testing.assert_array_equal(world().prims.boxes, relief)
+    np.testing.assert_array_equal(world(relief=0.0).prims.boxes, plain)
+    assert synthetic.knob_defaults()["relief"] == 1.0

@@ -18,8 +18,9 @@ KNOBS: dict[str, tuple[float, str]] = {
     "heading_offset": (2.5, "std of the vehicle's heading wander about the lane direction, degrees"),
     "dynamic": (1.0, "density of dynamic objects (parked cars, traffic, pedestrians); 0: none"),
     "seasonal": (1.0, "strength of the seasonal change of foliage; 0: none, 1: leafless in winter"),
-    "relief": (0.0, "facade relief (cornices, pilasters, balconies: each building's own design), as a "
-                    "share of each world's amount (1: 0.85 of Oxford's buildings); 0: plain box facades"),
+    "relief": (1.0, "facade relief (cornices, pilasters, balconies: each building's own design), as a "
+                    "share of each world's amount (1: 0.85 of Oxford's buildings); 0: plain box facades "
+                    "(generator 1's world)"),
     "construction": (0.5, "construction sites per km of route (torn down and rebuilt over the runs)"),
     "partial_runs": (0.25, "share of the Oxford-style runs covering only part of the route "
                            "(not at the smoke size)"),

@@ -343,10 +343,11 @@ def _near_route(segments, dense: np.ndarray, radius: float) -> np.ndarray:
 
 
 def build_world(style: Style, layout: Layout, seed: int, set_id: int, days: tuple[float, float],
-                construction_per_km: float, route_length: float | None = None, relief: float = 0.0) -> World:
+                construction_per_km: float, route_length: float | None = None, relief: float = 1.0) -> World:
     """Fill the streets of ``layout`` with objects (depends on ``seed``).
 
-    ``relief`` scales the style's share of buildings whose street face has relief (:func:`_facade`).
+    ``relief`` scales the style's share of buildings whose street face has relief (:func:`_facade`;
+    1, the knob's default since generator 2; 0 is generator 1's world of plain box facades).
     Only streets within sensor reach of the first ``route_length`` metres of the route are
     filled. Each street draws from its own seed, so a shorter route sees exactly the same world
     as a longer one where they overlap.
