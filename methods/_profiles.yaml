@@ -20,7 +20,7 @@ paper:
   synthetic_size: full
 
 cpu:
-  summary: about ten minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, 1,024 tuples per run)
+  summary: 15-45 minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, six epochs of 512 queries)
   synthetic_size: cpu
   cpu_threads: 1
   # Measured on synth-oxford (cpu size, seed 0; results/README.md): at this budget the rotation
@@ -29,9 +29,12 @@ cpu:
   # without), and 256 points hold too little local structure for PointNet++ and PointOE (a
   # training-free bag of local shapes: 8.7 AR@1 at 256, 19.0 at 512, 36.9 at all 4,096 points).
   # The cards set what differs by backbone (methods/_point_oe.yaml, pnpp_vlad.yaml, pcan.yaml).
+  # Six epochs, one budget for every method so that the ablation compares like with like: at two
+  # (1,024 tuples) PN_VLAD, PCAN, PN++VLAD and the PointOE methods stay within a few points of
+  # their untrained networks; at six every one trains (results/README.md, "Training that shows").
   model: {num_points: 512, local_dim: 64, clusters: 8, output_dim: 32}
   train:
-    epochs: 2
+    epochs: 6
     max_queries_per_epoch: 512
     negatives: 8
     lr: 1.0e-4            # PointNet-based cards; batch-normalised per-point backbones 1e-3 (their cards)
