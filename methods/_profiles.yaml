@@ -27,7 +27,8 @@ cpu:
   # augmentation of the SOE-Net/PCAN recipe (U(-90, 90) deg per cloud) keeps every network that
   # uses it below its untrained start (PN_VLAD-S 26.7 with it against 31.5 untrained, 40.0
   # without), and 256 points hold too little local structure for PointNet++ and PointOE (a
-  # training-free bag of local shapes: 8.7 AR@1 at 256, 19.0 at 512, 36.9 at all 4,096 points).
+  # training-free bag of local shapes: 8.7 AR@1 at 256, 19.0 at 512, 36.9 at all 4,096 points;
+  # generator 1's tree).
   # The cards set what differs by backbone (methods/_point_oe.yaml, pnpp_vlad.yaml, pcan.yaml).
   # Six epochs, one budget for every method so that the ablation compares like with like: at two
   # (1,024 tuples) PN_VLAD, PCAN, PN++VLAD and the PointOE methods stay within a few points of
