@@ -207,7 +207,13 @@ def test_handcrafted_recall_sees_the_points_a_profile_keeps(synthetic_smoke_root
     want = recall_over_pairs(desc, xy, desc, xy)
     assert got["num_points"] == 256 and got["recall@1"] == pytest.approx(want["recall@1"])
     full = handcrafted_recall(synthetic_smoke_root, "synth-oxford", "histogram", runs=runs, centres=[])
-    assert full["num_points"] == 4096 and full["recall@1"] != got["recall@1"]
+    assert full["num_points"] == 4096
+    # the points kept change what a descriptor sees: the bag of local shapes, the one that depends
+    # on the point spacing, falls from 70.6 to 38.2 at 256 points here (the histogram of these two
+    # runs happens to score 91.2 at both)
+    few, many = (handcrafted_recall(synthetic_smoke_root, "synth-oxford", "local_shape", runs=runs, centres=[],
+                                    num_points=n)["recall@1"] for n in (256, 4096))
+    assert few < many - 10, (few, many)
     # descriptor parameters: the local-shape bag at another radius
     from prbench.data.synthetic.difficulty import local_shape_descriptor
     wide = handcrafted_recall(synthetic_smoke_root, "synth-oxford", "local_shape", runs=runs, centres=[],

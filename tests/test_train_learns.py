@@ -88,8 +88,12 @@ def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(syntheti
     root = synthetic_smoke_root
     ts = training_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
     vs = validation_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
-    card = load_card("methods", METHOD, profile="smoke")
+    # the regress profile's 96 steps (the budget prbench regress relies on): on generator 2's tree
+    # the smoke profile's 36 raise this loss before it falls (measured: 0.286 untrained, 0.356
+    # after 36 steps, 0.069 after 96)
+    card = load_card("methods", METHOD, profile="regress")
     untrained = initial_model(card, 0)
     result = train(card, ts, root, tmp_path / "run", validation_set=vs, progress=False)
-    assert fixed_tuple_loss(result.model, card, ts, root) < fixed_tuple_loss(untrained, card, ts, root)
+    before, after = fixed_tuple_loss(untrained, card, ts, root), fixed_tuple_loss(result.model, card, ts, root)
+    assert after < 0.5 * before, (before, after)
     assert all(h["validation_loss"] is not None for h in result.history)
