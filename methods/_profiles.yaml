@@ -20,7 +20,7 @@ paper:
   synthetic_size: full
 
 cpu:
-  summary: 15-45 minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, six epochs of 512 queries)
+  summary: about 12 (PN_VLAD) to 55 (SOE-Net) minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, six epochs of 512 queries)
   synthetic_size: cpu
   cpu_threads: 1
   # Measured on synth-oxford (cpu size, seed 0; results/README.md): at this budget the rotation

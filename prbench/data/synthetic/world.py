@@ -248,8 +248,8 @@ def _frame(a: np.ndarray, b: np.ndarray):
     return u, np.array([-u[1], u[0]]), length
 
 
-def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback, offset, days,
-              height=None, relief=0.0):
+def _building(B: _Builder, rng, style: Style, p0, u, nrm, side, w, dep, setback, offset, days, *,
+              relief: float, height=None):
     """One building whose street face is ``offset + setback`` from the street's centre line."""
     ux, uy = float(u[0]), float(u[1])
     h = height if height is not None else _skewed(rng, style.height)
