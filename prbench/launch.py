@@ -44,6 +44,7 @@ class CellSpec:
     cards: tuple[str, ...] = ()
     plugins: tuple[str, ...] = ()
     describe: str = field(default="", compare=False)
+    continue_shorter: bool = True      # False under --retrain: train from scratch (Runner.continue_shorter)
 
 
 def add_launcher_arguments(p: argparse.ArgumentParser) -> None:
@@ -208,7 +209,8 @@ def cell_specs(args: argparse.Namespace, source, store, plans, *, untrained: boo
                             str(args.device), torch.get_num_threads(), e.method, e.protocol, e.profile,
                             tuple(e.overrides), int(e.seed), run_id_of(plan.identity), tuple(sorted(datasets)),
                             untrained, tuple(getattr(args, "cards", ()) or ()),
-                            tuple(getattr(args, "plugin", ()) or ()), e.describe()))
+                            tuple(getattr(args, "plugin", ()) or ()), e.describe(),
+                            not getattr(args, "retrain", False)))
     return out
 
 
@@ -235,7 +237,7 @@ def train_cell(spec: CellSpec) -> dict:
         import_plugin_modules(spec.plugins)
     source = resolve_source(spec.data_root, synthetic=spec.synthetic, size=spec.size or "cpu")
     store = RunStore(spec.results)
-    runner = Runner(source, store, device=spec.device, progress=False)
+    runner = Runner(source, store, device=spec.device, progress=False, continue_shorter=spec.continue_shorter)
     exp = experiment(spec.method, spec.protocol, spec.profile, spec.overrides, seed=spec.seed)
     rid = run_id_of(runner.identity(exp))
     if rid != spec.run_id:

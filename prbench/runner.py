@@ -3,7 +3,8 @@
 An :class:`Experiment` is one trained model: a method card, its ``--set`` overrides, a protocol, a
 profile and a seed. The :class:`Runner` maps it to a run of the store (the run id hashes everything
 that determines the result), trains it under the run's lock when it is not finished (resuming from
-its last checkpoint when one exists), and evaluates it on evaluation sets, storing descriptors and
+its last checkpoint when one exists, else continuing a stored run that differs only in having
+fewer epochs), and evaluates it on evaluation sets, storing descriptors and
 metrics atomically. ``prbench run``, ``prbench train`` and ``prbench tables`` all go through here,
 so a cell shared between tables is trained once.
 """
@@ -133,15 +134,26 @@ class Planned:
     run: RunFolder | None        # the existing run, if any
     state: str             # "reuse" | "resume" | "train"
     estimate_s: float | None = None
+    continues: tuple[str, int] | None = None   # "resume" from a shorter run: (its run id, the step)
+
+    @property
+    def action(self) -> str:
+        if self.continues and self.state == "resume":
+            return f"resume from {self.continues[0]} (step {self.continues[1]:,})"
+        return self.state
 
 
 class Runner:
     """Trains and evaluates experiments on one benchmark tree, into one run store."""
 
     def __init__(self, source, store: RunStore | None, *, device: str | None = "auto", progress: bool = True,
-                 checkpoint_minutes: float = 10.0):
-        """``store`` may be None for a runner that only serves the data sets (``prbench train --out``)."""
+                 checkpoint_minutes: float = 10.0, continue_shorter: bool = True):
+        """``store`` may be None for a runner that only serves the data sets (``prbench train --out``).
+        ``continue_shorter``: a run not yet started continues from the newest checkpoint of a stored
+        run that differs from it only in fewer ``train.epochs`` (:meth:`RunStore.shorter`), the same
+        steps it would take from scratch; False trains from scratch (``--retrain``)."""
         self.source = source
+        self.continue_shorter = continue_shorter
         self.store = store
         self.device = device
         self.progress = progress
@@ -210,9 +222,51 @@ class Runner:
             state = "reuse"
         elif run is not None and any(run.checkpoint_dir.glob("step-*.ckpt")):
             state = "resume"
+        elif (prior := self._shorter_checkpoint(ident)) is not None:
+            est, steps = self.estimate(exp, card), self.steps_of(exp, card)
+            left = None if est is None or not steps else est * max(0.0, 1.0 - prior[2] / steps)
+            return Planned(exp, card, ident, run, "resume", left, (prior[0].run_id, prior[2]))
         else:
             state = "train"
         return Planned(exp, card, ident, run, state, None if state == "reuse" else self.estimate(exp, card))
+
+    def _shorter_checkpoint(self, ident: dict) -> tuple[RunFolder, Path, int] | None:
+        """The newest checkpoint among the stored shorter runs of ``ident`` (run, file, step)."""
+        if not self.continue_shorter or self.store is None:
+            return None
+        best = None
+        for prior in self.store.shorter(ident):
+            for path in sorted(prior.checkpoint_dir.glob("step-*.ckpt"), reverse=True):
+                try:
+                    step = int(path.stem.split("-", 1)[1])
+                except (IndexError, ValueError):
+                    continue
+                if best is None or step > best[2]:
+                    best = (prior, path, step)
+                break
+        return best
+
+    def _continue_shorter(self, card: Card, run: RunFolder) -> None:
+        """Seed the empty checkpoint folder of ``run`` with a shorter run's newest checkpoint,
+        re-keyed to ``card`` (:func:`prbench.train.continue_checkpoint`); the manifest says which."""
+        from .train import CheckpointError, continue_checkpoint, read_checkpoint
+
+        prior = self._shorter_checkpoint(run.manifest.get("identity") or {})
+        if prior is None:
+            return
+        old, path, step = prior
+        try:
+            state = read_checkpoint(path)
+        except CheckpointError as e:       # pruned or damaged meanwhile: train from scratch
+            log.warning("not continuing run %s: %s", old.run_id, e.message)
+            return
+        epochs = int(old.manifest["identity"]["train"]["epochs"])
+        source = {"run_id": old.run_id, "epochs": epochs, "step": step, "checkpoint": path.name}
+        continue_checkpoint(state, card, run.checkpoint_dir, source=source)
+        # the time of the steps taken over, when the shorter run's manifest records it for them
+        seconds = old.manifest.get("train_seconds") if old.manifest.get("steps") == step else None
+        run.write_manifest(continued_from=dict(source, train_seconds=seconds), train_seconds=seconds)
+        log.info("%s continues run %s (%d epochs) from its step %d", run.run_id, old.run_id, epochs, step)
 
     def estimate(self, exp: Experiment, card: Card) -> float | None:
         """Seconds to train, from finished runs of the same method and profile in the store."""
@@ -300,6 +354,8 @@ class Runner:
         if run.trained and max_steps is None:
             log.info("reusing %s (%s)", exp.describe(), run.path)
             return run
+        if resume and not any(run.checkpoint_dir.glob("step-*.ckpt")):
+            self._continue_shorter(card, run)
         log.info("training %s -> %s", exp.describe(), run.path)
         t0 = time.perf_counter()
         try:

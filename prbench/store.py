@@ -155,6 +155,11 @@ def run_id_of(identity: dict) -> str:
     return stable_hash(identity, length=12)
 
 
+def with_epochs(identity: dict, epochs: int) -> dict:
+    """``identity`` with another ``train.epochs``: the run that stops elsewhere on the same steps."""
+    return dict(identity, train=dict(identity.get("train") or {}, epochs=int(epochs)))
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
@@ -322,6 +327,24 @@ class RunStore:
         if not self.root.is_dir():
             return []
         return [self.load(p) for p in sorted(self.root.glob("*/*/*")) if p.is_dir() and not p.name.startswith(".")]
+
+    def shorter(self, identity: dict) -> list[RunFolder]:
+        """The stored runs of ``identity`` but fewer ``train.epochs``, everything else the same
+        (code, data, seed, threads): their steps are the first steps of ``identity``'s run, so it
+        can continue from their checkpoints. Runs set aside by ``--retrain`` are left out."""
+        epochs = (identity.get("train") or {}).get("epochs")
+        if not isinstance(epochs, int):
+            return []
+        want = run_id_of(identity)
+        found = []
+        for run in self.runs():
+            theirs = run.manifest.get("identity")
+            if "~" in run.path.name or not isinstance(theirs, dict):
+                continue
+            e = (theirs.get("train") or {}).get("epochs")
+            if isinstance(e, int) and e < epochs and run_id_of(with_epochs(theirs, epochs)) == want:
+                found.append(run)
+        return found
 
     @contextlib.contextmanager
     def lock(self, run: RunFolder, *, wait: bool = True, poll: float = 2.0) -> Iterator[None]:

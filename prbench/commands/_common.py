@@ -191,5 +191,5 @@ def format_plan(planned) -> str:
     for p in planned:
         est = "–" if p.estimate_s is None else (f"{p.estimate_s / 60:.1f} min" if p.estimate_s >= 60
                                                  else f"{p.estimate_s:.0f} s")
-        rows.append([p.experiment.describe(), p.state, p.run.run_id if p.run else "(new)", est])
+        rows.append([p.experiment.describe(), p.action, p.run.run_id if p.run else "(new)", est])
     return tabulate(rows, headers=["experiment", "action", "run", "training time (estimate)"])

@@ -41,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                            "export) instead of training it; repeat for several methods")
     p.add_argument("--retrain", action="store_true",
                    help="train afresh even where a stored run matches: the stored one is set aside "
-                        "(renamed <run-id>~1, kept, listed by prbench runs) and a new one trained")
+                        "(renamed <run-id>~1, kept, listed by prbench runs) and a new one trained from "
+                        "scratch, not continued from a stored run with fewer epochs")
     add_dry_run_argument(p, "print the plan (train, resume, reuse) and stop")
     add_data_arguments(p)
     add_launcher_arguments(p)
@@ -96,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
 
     source = resolve_data(args, profile)
     datasets = dataset_names(wanted, synthetic=source.synthetic)
-    runner = Runner(source, store, device=args.device, progress=not args.quiet)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet,
+                    continue_shorter=not args.retrain)   # --retrain: from scratch, not from a shorter run
     planned = [runner.plan(e, time_steps=args.dry_run) for e in exps]
     if args.retrain:
         planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
