@@ -248,8 +248,9 @@ class Runner:
 
     def _continue_shorter(self, card: Card, run: RunFolder) -> None:
         """Seed the empty checkpoint folder of ``run`` with a shorter run's newest checkpoint,
-        re-keyed to ``card`` (:func:`prbench.train.continue_checkpoint`); the manifest says which."""
-        from .train import CheckpointError, continue_checkpoint, read_checkpoint
+        re-keyed to ``card`` (:func:`prbench.train.continuation.continue_checkpoint`); the manifest says which."""
+        from .train import CheckpointError, read_checkpoint
+        from .train.continuation import continue_checkpoint
 
         prior = self._shorter_checkpoint(run.manifest.get("identity") or {})
         if prior is None:

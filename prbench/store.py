@@ -46,14 +46,15 @@ log = logging.getLogger("prbench.store")
 
 #: the parts of the package whose source does NOT decide a trained result (the CLI, planning,
 #: the launchers, tables, the store itself, card discovery, progress bars, the synthetic generator, whose output
-#: the data hash covers, and the TensorFlow import, whose output the weights hash covers); every
+#: the data hash covers, the TensorFlow import, whose output the weights hash covers, and the
+#: continuation of a shorter run, which re-keys a checkpoint and takes no step); every
 #: other module, including one added or moved later, is part of the code version (and so of the
 #: run ids)
 NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
                    "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "atomic.py",
                    "launch.py", "_jobs.py", "_slurm.py", "_filelock.py",
                    "progress.py", "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic",
-                   "_cards")
+                   "train/continuation.py", "_cards")
 
 
 def result_code_files() -> list[Path]:

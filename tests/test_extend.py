@@ -1,5 +1,5 @@
 """A run with more epochs continues a stored run that differs from it only in fewer epochs
-(Runner.continue_shorter, RunStore.shorter, prbench.train.continue_checkpoint): the weights, the
+(Runner.continue_shorter, RunStore.shorter, prbench.train.continuation): the weights, the
 optimiser state and every epoch's loss are bit for bit those of the run trained from scratch, so
 the longer run keeps its own run id and says in its manifest which run it continued."""
 
@@ -96,7 +96,8 @@ def test_only_a_run_that_differs_in_epochs_alone_is_continued(synthetic_smoke_ro
 
 def test_continue_checkpoint_refuses_another_card_or_no_more_epochs(tmp_path):
     from prbench.runner import experiment
-    from prbench.train import CheckpointError, continue_checkpoint
+    from prbench.train import CheckpointError
+    from prbench.train.continuation import continue_checkpoint
 
     card = experiment("pn_vlad", "baseline", "smoke").card()            # 3 epochs
     state = {"card": card.data, "epoch": 1, "step": 12}

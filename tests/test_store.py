@@ -36,7 +36,10 @@ def test_the_code_version_covers_every_module_that_decides_a_result():
 
     pkg = Path(prbench.__file__).resolve().parent
     files = {f.relative_to(pkg).as_posix() for f in result_code_files()}
-    assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} <= files
+    # the training package but its continuation of shorter runs, which takes no step
+    # (tests/test_extend.py shows the continued run is the run from scratch, bit for bit)
+    assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} - {"train/continuation.py"} <= files
+    assert "train/continuation.py" not in files
     assert {"models.py", "losses.py", "evaluate.py", "embed.py", "weights.py", "nn/layers.py",
             "data/tuples.py", "data/queries.py", "data/layout.py", "data/files.py", "data/runs.py",
             "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",

@@ -6,8 +6,8 @@ recipe on a training set, with checkpoints and an exact resume (design notes: do
 signals), ``engine`` (the loop), ``logs`` (the run's log file).
 """
 
-from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, calibrate_batch_norms, continue_checkpoint,
-                         initial_model, latest_checkpoint, load_checkpoint, read_checkpoint, save_checkpoint)
+from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, calibrate_batch_norms, initial_model,
+                         latest_checkpoint, load_checkpoint, read_checkpoint, save_checkpoint)
 from .engine import CURVE_STEPS, TrainingDiverged, TrainingInterrupted, TrainResult, train
 from .recipe import (Recipe, bn_decay, card_loss, check_card, learning_rate, loss_spec, miner_spec, model_hash,
                      weights_digest)
@@ -18,5 +18,4 @@ __all__ = [
     "save_checkpoint", "latest_checkpoint", "learning_rate", "bn_decay", "TrainingDiverged",
     "TrainingInterrupted", "CheckpointError", "CHECKPOINT_FORMAT", "train_step", "split_descriptors",
     "model_hash", "weights_digest", "initial_model", "calibrate_batch_norms", "CURVE_STEPS",
-    "continue_checkpoint",
 ]

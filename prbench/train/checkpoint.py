@@ -19,7 +19,7 @@ import torch
 from .. import __version__
 from ..cards import Card
 from ..errors import PrbenchError
-from ..atomic import atomic_save, stable_hash
+from ..atomic import atomic_save
 
 from .recipe import model_hash
 from .step import _seed_everything
@@ -104,40 +104,6 @@ def latest_checkpoint(folder: str | os.PathLike, map_location: Any = "cpu",
                 with contextlib.suppress(OSError):
                     path.rename(path.with_suffix(".corrupt"))
     return None
-
-
-def card_hash(card_data: dict) -> str:
-    """The card a checkpoint belongs to (a resumed run must have the same)."""
-    return stable_hash(card_data, length=16)
-
-
-def _trajectory(card_data: dict) -> dict:
-    """What fixes a run's steps up to any point: the card's model, loss and train sections without
-    ``train.epochs``, which only says where the run stops (the learning rate is scheduled per
-    epoch, the batch-norm decay and the mining per step, never by the number of epochs)."""
-    train = {k: v for k, v in (card_data.get("train") or {}).items() if k != "epochs"}
-    return {"model": card_data.get("model"), "loss": card_data.get("loss"), "train": train}
-
-
-def continue_checkpoint(state: dict, card: Card, folder: str | os.PathLike, *, source: dict) -> Path:
-    """Write ``state``, a checkpoint of a run of fewer epochs than ``card`` and otherwise the same
-    card, into ``folder`` as a checkpoint of ``card``'s run, so that training ``card`` continues
-    from it. The steps before it are the ones ``card``'s run takes from scratch
-    (tests/test_extend.py compares both bit for bit). ``source`` (the run id, its epochs, the step)
-    is recorded in the payload as ``continued_from``."""
-    theirs, ours = state.get("card") or {}, card.data
-    if stable_hash(_trajectory(theirs)) != stable_hash(_trajectory(ours)):
-        raise CheckpointError(f"checkpoint of run {source.get('run_id')} has another card than "
-                              f"{card.name!r} beyond train.epochs; it cannot be continued")
-    before, after = int((theirs.get("train") or {}).get("epochs", 0)), int(ours["train"]["epochs"])
-    if before >= after or int(state.get("epoch", after)) >= after:
-        raise CheckpointError(f"checkpoint of run {source.get('run_id')} ({before} epochs, epoch "
-                              f"{state.get('epoch')}) is not short of {card.name!r}'s {after} epochs")
-    state = dict(state, card=ours, card_name=card.name, card_path=str(card.path), profile=card.profile,
-                 overrides=list(card.overrides), card_hash=card_hash(ours), model_hash=model_hash(ours),
-                 complete=False, continued_from=dict(source))
-    Path(folder).mkdir(parents=True, exist_ok=True)
-    return save_checkpoint(Path(folder) / f"step-{int(state['step']):09d}.ckpt", state)
 
 
 def _card_from_payload(state: dict) -> Card:

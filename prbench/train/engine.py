@@ -22,9 +22,9 @@ from ..data.tuples import (CloudStore, QueryTuple, epoch_batches, epoch_order, p
                           random_angles, rotate_z, sample_tuple)
 from ..embed import embed_clouds, eval_mode
 from ..errors import PrbenchError
-from ..atomic import atomic_write_json
+from ..atomic import atomic_write_json, stable_hash
 
-from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, _build_model, _checkpoint_files, card_hash,
+from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, _build_model, _checkpoint_files,
                          latest_checkpoint, save_checkpoint)
 from .distributed import _Dist, _Signals
 from .logs import _LogFile
@@ -141,7 +141,7 @@ class _Engine:
         self.rank0 = self.dist.rank == 0
         self.loss_fn, self.loss_record = build_run_loss(card, loss)
         self.miner, self.miner_record = build_card_miner(card)
-        self.card_hash = card_hash(card.data)
+        self.card_hash = stable_hash(card.data, length=16)
         self.data_hash = str(getattr(training_set, "data_hash", ""))
         if len(training_set) < self.recipe.queries_per_batch * self.dist.world:
             raise PrbenchError(f"the training set has {len(training_set)} queries, fewer than one batch "
