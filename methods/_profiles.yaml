@@ -20,7 +20,7 @@ paper:
   synthetic_size: full
 
 cpu:
-  summary: about 12 (PN_VLAD) to 55 (SOE-Net) minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, six epochs of 512 queries)
+  summary: about 16 (PN_VLAD) to 75 (SOE-Net) minutes per method on one CPU core with the synthetic tree at --size cpu (512 points, eight epochs of 512 queries)
   synthetic_size: cpu
   cpu_threads: 1
   # Measured on synth-oxford (cpu size, seed 0; results/README.md): at this budget the rotation
@@ -30,12 +30,14 @@ cpu:
   # training-free bag of local shapes: 8.7 AR@1 at 256, 19.0 at 512, 36.9 at all 4,096 points;
   # generator 1's tree).
   # The cards set what differs by backbone (methods/_point_oe.yaml, pnpp_vlad.yaml, pcan.yaml).
-  # Six epochs, one budget for every method so that the ablation compares like with like: at two
+  # Eight epochs, one budget for every method so that the ablation compares like with like: at two
   # (1,024 tuples) PN_VLAD, PCAN, PN++VLAD and the PointOE methods stay within a few points of
-  # their untrained networks; at six every one trains (results/README.md, "Training that shows").
+  # their untrained networks; at six PN_VLAD gains 8.9 AR@1 and PCAN 5.7 on generator 2's tree, at
+  # eight 12.9 and 15.6 (results/README.md, "Training that shows"). Eight-epoch runs continue the
+  # stored six-epoch ones (docs/training.md, "Longer budgets continue shorter runs").
   model: {num_points: 512, local_dim: 64, clusters: 8, output_dim: 32}
   train:
-    epochs: 6
+    epochs: 8
     max_queries_per_epoch: 512
     negatives: 8
     lr: 1.0e-4            # PointNet-based cards; batch-normalised per-point backbones 1e-3 (their cards)

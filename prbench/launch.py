@@ -301,6 +301,8 @@ def dispatch(launcher: Launcher, args, runner, store, source, needed, *, untrain
         for p in busy:
             print(f"not dispatched: {p.experiment.describe()} (run {p.run.run_id}) is being worked on: {busy_reason(p.run)}")
     todo = [(p, ds) for p, ds in todo if p not in busy]
+    # the longest first, so that the last job to start is a short one (the jobs end closer together)
+    todo.sort(key=lambda t: -(t[0].estimate_s or 0.0))
     specs = cell_specs(args, source, store, todo, untrained=untrained)
     if launcher.kind == "local":
         if specs:
