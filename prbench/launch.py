@@ -301,8 +301,9 @@ def dispatch(launcher: Launcher, args, runner, store, source, needed, *, untrain
         for p in busy:
             print(f"not dispatched: {p.experiment.describe()} (run {p.run.run_id}) is being worked on: {busy_reason(p.run)}")
     todo = [(p, ds) for p, ds in todo if p not in busy]
-    # the longest first, so that the last job to start is a short one (the jobs end closer together)
-    todo.sort(key=lambda t: -(t[0].estimate_s or 0.0))
+    # the longest first, so that the last job to start is a short one (the jobs end closer
+    # together); one with no estimate (no finished run of its method) counts as the longest
+    todo.sort(key=lambda t: -(float("inf") if t[0].estimate_s is None else t[0].estimate_s))
     specs = cell_specs(args, source, store, todo, untrained=untrained)
     if launcher.kind == "local":
         if specs:
