@@ -253,6 +253,30 @@ def train_cell(spec: CellSpec) -> dict:
     return {"run_id": rid, "steps": run_.manifest.get("steps"), "path": str(run_.path)}
 
 
+class JobInterrupted(Exception):
+    """A job whose training was stopped by SIGINT/SIGTERM once its checkpoint was written. The
+    engine's ``TrainingInterrupted`` cannot travel back to the launching process (its constructor
+    takes the signal and the path, so unpickling it fails and the pool reports the process as
+    "terminated abruptly"); this carries its message."""
+
+
+def failure_line(store, spec: CellSpec, error: BaseException) -> str:
+    """What stopped a job, and where its run continues from."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if isinstance(error, (JobInterrupted, KeyboardInterrupt)):
+        what = "interrupted"
+    elif isinstance(error, BrokenProcessPool):
+        what = "its process ended without a result (killed by a signal or out of memory)"
+    else:
+        what = str(error) if isinstance(error, PrbenchError) else f"{type(error).__name__}: {error}"
+    run = store.find(spec.run_id, spec.protocol)
+    step = run.checkpoint_steps()[0][0] if run is not None and run.checkpoint_steps() else None
+    where = (f"its checkpoint at step {step:,} is kept and the same command continues from it" if step
+             else "it wrote no checkpoint and starts from step 0 again")
+    return f"{spec.describe} (run {spec.run_id}): {what}; {where}"
+
+
 def _spawn_cell(spec: CellSpec) -> dict:
     """The local launcher's process: quiet, one run."""
     import multiprocessing
@@ -263,7 +287,10 @@ def _spawn_cell(spec: CellSpec) -> dict:
     # a spawned process inherits "spawn" as its default start method; the data loader's workers
     # want the platform's own (as in a command started from the shell)
     multiprocessing.set_start_method(None, force=True)
-    return train_cell(spec)
+    try:
+        return train_cell(spec)
+    except KeyboardInterrupt as e:
+        raise JobInterrupted(str(e)) from None
 
 
 def run_local(specs: list[CellSpec], jobs: int, *, progress: bool = True) -> list[tuple[CellSpec, BaseException]]:
@@ -311,9 +338,10 @@ def dispatch(launcher: Launcher, args, runner, store, source, needed, *, untrain
                   f"({specs[0].threads} CPU thread{'s' if specs[0].threads != 1 else ''} each)")
             failures = run_local(specs, launcher.jobs, progress=not args.quiet)
             if failures:
-                lines = "; ".join(f"{s.describe}: {e}" for s, e in failures)
-                raise PrbenchError(f"{len(failures)} of {len(specs)} runs failed: {lines}",
-                                   hint="run the same command again (with --launcher inline to see the whole error)")
+                lines = "\n  ".join(failure_line(store, s, e) for s, e in failures)
+                raise PrbenchError(f"{len(failures)} of {len(specs)} runs did not finish:\n  {lines}",
+                                   hint="run the same command again: each run continues from its last checkpoint "
+                                        "(--launcher inline shows the whole error of one that failed)")
         return True                    # a busy run: the command's own loop waits for its lock
     from . import _slurm
 

@@ -220,15 +220,19 @@ class Runner:
             return Planned(exp, card, ident, run, "reuse" if run is not None and run.ready else "evaluate", None)
         if run is not None and run.trained:
             state = "reuse"
-        elif run is not None and any(run.checkpoint_dir.glob("step-*.ckpt")):
-            state = "resume"
+        elif run is not None and run.checkpoint_steps():
+            return Planned(exp, card, ident, run, "resume", self._left(exp, card, run.checkpoint_steps()[0][0]))
         elif (prior := self._shorter_checkpoint(ident)) is not None:
-            est, steps = self.estimate(exp, card), self.steps_of(exp, card)
-            left = None if est is None or not steps else est * max(0.0, 1.0 - prior[2] / steps)
-            return Planned(exp, card, ident, run, "resume", left, (prior[0].run_id, prior[2]))
+            return Planned(exp, card, ident, run, "resume", self._left(exp, card, prior[2]),
+                           (prior[0].run_id, prior[2]))
         else:
             state = "train"
         return Planned(exp, card, ident, run, state, None if state == "reuse" else self.estimate(exp, card))
+
+    def _left(self, exp: Experiment, card: Card, done: int) -> float | None:
+        """The estimate of the steps after ``done``."""
+        est, steps = self.estimate(exp, card), self.steps_of(exp, card)
+        return None if est is None or not steps else est * max(0.0, 1.0 - done / steps)
 
     def _shorter_checkpoint(self, ident: dict) -> tuple[RunFolder, Path, int] | None:
         """The newest checkpoint among the stored shorter runs of ``ident`` (run, file, step)."""
@@ -236,14 +240,9 @@ class Runner:
             return None
         best = None
         for prior in self.store.shorter(ident):
-            for path in sorted(prior.checkpoint_dir.glob("step-*.ckpt"), reverse=True):
-                try:
-                    step = int(path.stem.split("-", 1)[1])
-                except (IndexError, ValueError):
-                    continue
-                if best is None or step > best[2]:
-                    best = (prior, path, step)
-                break
+            newest = prior.checkpoint_steps()[:1]
+            if newest and (best is None or newest[0][0] > best[2]):
+                best = (prior, newest[0][1], newest[0][0])
         return best
 
     def _continue_shorter(self, card: Card, run: RunFolder) -> None:

@@ -212,6 +212,16 @@ class RunFolder:
     def checkpoint_dir(self) -> Path:
         return self.path / "checkpoints"
 
+    def checkpoint_steps(self) -> list[tuple[int, Path]]:
+        """The run's checkpoint files by step, newest first (their names: ``step-<step>.ckpt``)."""
+        out = []
+        for p in self.checkpoint_dir.glob("step-*.ckpt"):
+            try:
+                out.append((int(p.stem.split("-", 1)[1]), p))
+            except (IndexError, ValueError):
+                continue
+        return sorted(out, reverse=True)
+
     def metrics_path(self, dataset: str) -> Path:
         return self.path / "metrics" / f"{dataset}.json"
 

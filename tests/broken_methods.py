@@ -1,6 +1,6 @@
-"""A plugin module for the regression tests (loaded with ``--plugin broken_methods``): a
-deliberately broken loss, the lazy quadruplet with its sign swapped, so that training pushes
-positives away and pulls negatives in."""
+"""A plugin module for the regression and launcher tests (loaded with ``--plugin
+broken_methods``): a deliberately broken loss, the lazy quadruplet with its sign swapped, so that
+training pushes positives away and pulls negatives in; and one that interrupts its own process."""
 
 from prbench.losses import LazyQuadrupletLoss
 from prbench.catalog import LOSSES
@@ -12,3 +12,21 @@ class SignSwappedLazyQuadruplet(LazyQuadrupletLoss):
 
     def per_tuple(self, q, pos, neg, other):
         return -super().per_tuple(q, pos, neg, other)
+
+
+@LOSSES.register("interrupting_lazy_quadruplet")
+class InterruptingLazyQuadruplet(LazyQuadrupletLoss):
+    """The lazy quadruplet loss, whose process sends itself SIGTERM at its third call, as a
+    ``kill`` or a scheduler would: the launcher tests see what an interrupted job reports."""
+
+    name = "interrupting_lazy_quadruplet"
+    calls = 0
+
+    def per_tuple(self, q, pos, neg, other):
+        import os
+        import signal
+
+        type(self).calls += 1
+        if type(self).calls == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return super().per_tuple(q, pos, neg, other)

@@ -21,6 +21,11 @@ def one_thread():
     torch.set_num_threads(before)
 
 
+# a third of the smoke profile's epoch, so that the test takes CI seconds (mining still refreshes
+# before and after the step the longer run continues from)
+SHORT = ["train.max_queries_per_epoch=8"]
+
+
 def _runner(root, results, **kw):
     from prbench.data.sources import resolve_source
     from prbench.runner import Runner
@@ -55,13 +60,13 @@ def test_more_epochs_continue_a_shorter_run_bit_for_bit(method, synthetic_smoke_
     from prbench.runner import experiment
 
     runner = _runner(synthetic_smoke_root, tmp_path / "a")
-    short = runner.ensure_trained(experiment(method, "baseline", "smoke", ["train.epochs=2"]))
+    short = runner.ensure_trained(experiment(method, "baseline", "smoke", [*SHORT, "train.epochs=2"]))
     assert short.trained
-    longer = experiment(method, "baseline", "smoke")              # the smoke profile's 3 epochs
+    longer = experiment(method, "baseline", "smoke", SHORT)        # the smoke profile's 3 epochs
     planned = runner.plan(longer)
     assert planned.state == "resume" and planned.continues == (short.run_id, short.manifest["steps"])
     rc = main(["run", "--methods", method, "--datasets", "oxford", "--synthetic", "--dry-run", "--profile",
-               "smoke", "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path / "a")])
+               "smoke", "--set", SHORT[0], "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path / "a")])
     assert rc == 0 and f"resume from {short.run_id} (step {short.manifest['steps']:,})" in capsys.readouterr().out
 
     continued = runner.ensure_trained(longer)
@@ -83,15 +88,16 @@ def test_only_a_run_that_differs_in_epochs_alone_is_continued(synthetic_smoke_ro
     from prbench.runner import experiment
 
     runner = _runner(synthetic_smoke_root, tmp_path)
-    runner.ensure_trained(experiment("pn_vlad", "baseline", "smoke", ["train.epochs=1", "train.lr=2e-4"]))
-    runner.ensure_trained(experiment("pn_vlad", "baseline", "smoke", ["train.epochs=1"], seed=1))
-    assert runner.plan(experiment("pn_vlad", "baseline", "smoke")).state == "train"
-    longer = runner.ensure_trained(experiment("pn_vlad", "baseline", "smoke", ["train.epochs=1"]), max_steps=4)
-    assert runner.plan(experiment("pn_vlad", "baseline", "smoke")).continues == (longer.run_id, 4)
+    one = [*SHORT, "train.epochs=1"]
+    runner.ensure_trained(experiment("pn_vlad", "baseline", "smoke", [*one, "train.lr=2e-4"]))
+    runner.ensure_trained(experiment("pn_vlad", "baseline", "smoke", one, seed=1))
+    assert runner.plan(experiment("pn_vlad", "baseline", "smoke", SHORT)).state == "train"
+    shorter = runner.ensure_trained(experiment("pn_vlad", "baseline", "smoke", one), max_steps=2)
+    assert runner.plan(experiment("pn_vlad", "baseline", "smoke", SHORT)).continues == (shorter.run_id, 2)
     # a longer run continues only a shorter one, and --retrain (continue_shorter=False) none
-    assert runner.plan(experiment("pn_vlad", "baseline", "smoke", ["train.epochs=1"])).continues is None
+    assert runner.plan(experiment("pn_vlad", "baseline", "smoke", one)).continues is None
     fresh = _runner(synthetic_smoke_root, tmp_path, continue_shorter=False)
-    assert fresh.plan(experiment("pn_vlad", "baseline", "smoke")).state == "train"
+    assert fresh.plan(experiment("pn_vlad", "baseline", "smoke", SHORT)).state == "train"
 
 
 def test_continue_checkpoint_refuses_another_card_or_no_more_epochs(tmp_path):

@@ -41,6 +41,22 @@ def test_local_launcher_writes_the_inline_tables(synthetic_smoke_root, tmp_path,
     assert "training 3 runs" not in out and out.count("  reuse  ") == 3
 
 
+def test_an_interrupted_job_says_where_its_run_continues(synthetic_smoke_root, tmp_path, capsys, monkeypatch):
+    """A job stopped by SIGTERM writes its checkpoint; the launching command names the run, the
+    step and how to continue, instead of the pool's "terminated abruptly"."""
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    rc = main(["-q", "--plugin", "broken_methods", "run", "--methods", "pn_vlad", "--datasets", "oxford",
+               "--profile", "smoke", "--synthetic", "--data-root", str(synthetic_smoke_root), "--results",
+               str(tmp_path), "--set", "loss.name=interrupting_lazy_quadruplet", "--launcher", "local"])
+    err = capsys.readouterr().err
+    (run,) = [p for p in (tmp_path / "runs").glob("*/*/*") if p.is_dir()]
+    (ckpt,) = run.glob("checkpoints/step-*.ckpt")
+    step = int(ckpt.stem.split("-")[1])
+    assert rc != 0 and "1 of 1 runs did not finish" in err and "terminated abruptly" not in err
+    assert f"(run {run.name}): interrupted; its checkpoint at step {step:,} is kept" in err
+    assert "run the same command again" in err and 3 <= step < 36
+
+
 def test_launcher_dry_run_lists_the_jobs(synthetic_smoke_root, tmp_path, capsys):
     assert main(_tables(synthetic_smoke_root, tmp_path, "--launcher", "local", "--jobs", "3", "--dry-run")) == 0
     out = capsys.readouterr().out
