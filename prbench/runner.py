@@ -354,7 +354,7 @@ class Runner:
         if run.trained and max_steps is None:
             log.info("reusing %s (%s)", exp.describe(), run.path)
             return run
-        if resume and not any(run.checkpoint_dir.glob("step-*.ckpt")):
+        if resume and not run.checkpoint_steps():
             self._continue_shorter(card, run)
         log.info("training %s -> %s", exp.describe(), run.path)
         t0 = time.perf_counter()

@@ -82,6 +82,8 @@ def test_more_epochs_continue_a_shorter_run_bit_for_bit(method, synthetic_smoke_
     assert [h["train_loss"] for h in a["history"]] == [h["train_loss"] for h in b["history"]]
     assert len(a["history"]) == 3
     assert _last_state(short)["step"] == short.manifest["steps"], "the shorter run was changed"
+    assert main(["runs", "--results", str(tmp_path / "a")]) == 0
+    assert f"(from {short.run_id}'s step {short.manifest['steps']})" in capsys.readouterr().out
 
 
 def test_only_a_run_that_differs_in_epochs_alone_is_continued(synthetic_smoke_root, tmp_path):

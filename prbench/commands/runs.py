@@ -162,6 +162,9 @@ def run(args: argparse.Namespace) -> int:
             origin = f"given: {w.get('describe', '?')}"
         else:
             origin = f"trained here, {r.manifest['steps']} steps" if r.manifest.get("steps") else "trained here"
+            prior = r.manifest.get("continued_from")
+            if prior:
+                origin += f" (from {prior.get('run_id')}'s step {prior.get('step')})"
         seed = r.manifest.get("seed", "?")
         status = r.status
         if r.manifest.get("set_aside"):
