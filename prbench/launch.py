@@ -271,7 +271,8 @@ def failure_line(store, spec: CellSpec, error: BaseException) -> str:
     else:
         what = str(error) if isinstance(error, PrbenchError) else f"{type(error).__name__}: {error}"
     run = store.find(spec.run_id, spec.protocol)
-    step = run.checkpoint_steps()[0][0] if run is not None and run.checkpoint_steps() else None
+    newest = run.checkpoint_steps()[:1] if run is not None else []
+    step = newest[0][0] if newest else None
     where = (f"its checkpoint at step {step:,} is kept and the same command continues from it" if step
              else "it wrote no checkpoint and starts from step 0 again")
     return f"{spec.describe} (run {spec.run_id}): {what}; {where}"

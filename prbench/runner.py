@@ -220,8 +220,8 @@ class Runner:
             return Planned(exp, card, ident, run, "reuse" if run is not None and run.ready else "evaluate", None)
         if run is not None and run.trained:
             state = "reuse"
-        elif run is not None and run.checkpoint_steps():
-            return Planned(exp, card, ident, run, "resume", self._left(exp, card, run.checkpoint_steps()[0][0]))
+        elif run is not None and (own := run.checkpoint_steps()):
+            return Planned(exp, card, ident, run, "resume", self._left(exp, card, own[0][0]))
         elif (prior := self._shorter_checkpoint(ident)) is not None:
             return Planned(exp, card, ident, run, "resume", self._left(exp, card, prior[2]),
                            (prior[0].run_id, prior[2]))
@@ -384,7 +384,7 @@ class Runner:
     def _discard_unstarted(self, run: RunFolder) -> None:
         """A run whose training failed before its first checkpoint holds nothing to resume: its
         folder goes (the caller holds the run's lock), so that runs lists no run that never was."""
-        if run.ready or any(run.checkpoint_dir.glob("step-*.ckpt")):
+        if run.ready or run.checkpoint_steps():
             return
         log.info("removing %s: its training stopped before the first checkpoint", run.path)
         try:
