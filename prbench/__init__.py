@@ -15,6 +15,12 @@ from typing import Any
 
 __version__ = "0.1.0"
 
+# the CPU kernels' numeric platform, set before torch is imported (prbench/numerics.py): with
+# PRBENCH_NUMERICS unset, every x86-64 machine with AVX2 computes a CPU run's bits alike
+from . import numerics as _numerics
+
+_numerics.pin()
+
 _LAZY = {
     "build_model": "prbench.models",
     "build_loss": "prbench.losses",

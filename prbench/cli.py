@@ -78,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=mod.HELP.replace("%", "%%"), description=getattr(mod, "DESCRIPTION", mod.HELP),
                            parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        # a command's numeric mode (prbench/numerics.py): NUMERICS in its module, else the default
+        p.set_defaults(_run=mod.run, _numerics=getattr(mod, "NUMERICS", None))
     return parser
 
 
@@ -176,6 +177,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     saved_logging = setup_logging(args.verbose, args.quiet)
     try:
+        from .numerics import pin, requested_mode
+
+        # before any plugin or command imports torch: MKL and ATen choose their kernels once
+        if pin(args._numerics).get("mode") == "invalid":
+            requested_mode()           # PRBENCH_NUMERICS has a bad value: its clear error
         from .catalog import rescan_cards
         from .paths import add_card_root
         from .plugins import import_plugin_modules

@@ -242,11 +242,33 @@ def render(spec: TableSpec, cells: list[Cell], caption: str, decimals: int = 2,
     return "\n".join(md) + "\n", csv_rows
 
 
-def caption_for(spec: TableSpec, *, profile: str, data: str, seeds: Iterable[int], code: str) -> str:
+def caption_for(spec: TableSpec, *, profile: str, data: str, seeds: Iterable[int], code: str,
+                made_on: str | None = None) -> str:
+    """``made_on``: :func:`made_on` of the table's runs (the numeric platform of its numbers)."""
     seeds = list(seeds)
     return (f"*Measured: protocol `{spec.protocol}`, profile `{profile}`, data: {data}, "
             f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}), "
-            f"code {code}. Paper: the published numbers (real data, paper setting).*")
+            f"code {code}{f', made on {made_on}' if made_on else ''}. "
+            f"Paper: the published numbers (real data, paper setting).*")
+
+
+def made_on(store, runs: Iterable[tuple[str, str]]) -> str:
+    """How the stored runs ``(run id, protocol)`` computed, in words (each distinct execution of
+    their identities with its count): the numeric platform a table's numbers were made on."""
+    from collections import Counter
+
+    from .store import describe_execution
+
+    seen: Counter = Counter()
+    for rid, protocol in runs:
+        run = store.find(rid, protocol)
+        if run is not None:
+            seen[describe_execution((run.manifest.get("identity") or {}).get("execution"))] += 1
+    if not seen:
+        return ""
+    if len(seen) == 1:
+        return next(iter(seen))
+    return "; ".join(f"{d} ({n} run{'s' if n != 1 else ''})" for d, n in seen.most_common())
 
 
 # -- from specs to runs ---------------------------------------------------------------------------

@@ -91,6 +91,12 @@ def test_an_interrupted_run_is_listed_with_the_command_that_continues_it(synthet
     assert "interrupted" not in text and "trained" in text
     rc, text, _ = _cli(["runs", "--results", str(results), "--show", run_dir.name], capsys)
     assert rc == 0 and "cpu x1 thread" in text and "train loss" in text
+    # the numeric platform it was made on: in its identity and in words, with the kernel probe
+    from prbench.numerics import fingerprint
+
+    probe = json.loads((run_dir / "run.json").read_text())["identity"]["execution"]["numerics"]["probe"]
+    assert probe == fingerprint()["probe"] and f"kernel probe {probe}" in text
+    assert f"{fingerprint()['mode']}, ATen {fingerprint()['aten']}" in text
     # the loss that was trained, as checked: pn_vlad's lazy quadruplet with its closest positive
     assert "lazy_quadruplet(margin=0.5, second_margin=0.2, positive='closest')" in text
     assert "AR@1 by chance" not in text          # prbench train evaluates nothing: no metrics table

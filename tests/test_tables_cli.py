@@ -15,6 +15,12 @@ TABLES = ["ablation", "baseline", "dimension", "loss", "margin", "refinement"]
 SHORT = ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
 
 
+def torch_version() -> str:
+    import torch
+
+    return torch.__version__.split("+")[0]
+
+
 def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_path, capsys):
     args = ["-q", "tables", "--profile", "smoke", "--synthetic", "--data-root", str(synthetic_smoke_root),
             "--results", str(tmp_path), "--threads", "1", *SHORT]
@@ -43,6 +49,12 @@ def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_
             assert f"{stored[r['metric']]:.2f}" in md
     baseline = (tmp_path / "baseline.md").read_text()
     assert "96.40" in baseline and "DH3D" in baseline                 # the paper's numbers beside
+    # the caption names the numeric platform its runs were made on (one here: this process's)
+    from prbench.numerics import fingerprint
+
+    assert f"made on cpu x1 thread, torch {torch_version()}, numerics {fingerprint()['mode']} (ATen " in baseline
+    assert f"kernel probe {fingerprint()['probe']})" in baseline
+    assert f"kernel probe {fingerprint()['probe']})" in (tmp_path / "learning.md").read_text()
     for protocol in ("baseline", "refine"):
         png = tmp_path / "figures" / f"recall_at_n_{protocol}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

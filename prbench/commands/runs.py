@@ -41,17 +41,15 @@ def _size(n: int) -> str:
 
 
 def _made_on(r) -> str:
-    """What the run identity records of how it computed: ``cpu x1 thread, torch 2.13.0``."""
+    """What the run identity records of how it computed: ``cpu x1 thread, torch 2.13.0, numerics
+    portable (ATen AVX2, kernel probe ...)`` (prbench.store.describe_execution)."""
+    from ..store import describe_execution
+
     ex = (r.manifest.get("identity") or {}).get("execution")
     if not ex:
         env = r.manifest.get("environment") or {}
         return f"{env.get('device', '?')}, torch {env.get('torch', '?')} (not in its identity: older run)"
-    where = ex.get("device", "?")
-    if "threads" in ex:
-        where += f" x{ex['threads']} thread{'s' if ex['threads'] != 1 else ''}"
-    if ex.get("gpu"):
-        where += f" ({ex['gpu']})"
-    return f"{where}, torch {ex.get('torch', '?')}"
+    return describe_execution(ex)
 
 
 def _show(r) -> int:
@@ -60,11 +58,15 @@ def _show(r) -> int:
 
     from tabulate import tabulate
 
+    from ..numerics import describe
+
     m = r.manifest
     ident = m.get("identity") or {}
     facts = [("run", f"{r.run_id} ({r.path})"), ("method", r.method), ("protocol", r.protocol),
              ("profile", m.get("profile")), ("seed", m.get("seed")), ("status", r.status),
-             ("made on", _made_on(r)), ("code", ident.get("code_version")),
+             ("made on", _made_on(r)),
+             ("numerics", describe((m.get("environment") or {}).get("numerics"))),
+             ("code", ident.get("code_version")),
              ("overrides", " ".join(m.get("overrides") or []) or "–"), ("data", m.get("data")),
              ("steps", m.get("steps")), ("train seconds", m.get("train_seconds"))]
     if r.given_weights:

@@ -56,8 +56,8 @@ def run(args: argparse.Namespace) -> int:
     from ..launch import cell_specs, dispatch, format_jobs, job_threads, launcher_from_args
     from ..runner import Runner
     from ..store import code_version, run_id_of
-    from ..tables import (caption_for, collect, experiments, load_spec, measured_lookup, recall_curves_figure,
-                          render, weights_notes)
+    from ..tables import (caption_for, collect, experiments, load_spec, made_on, measured_lookup,
+                          recall_curves_figure, render, weights_notes)
 
     names = TABLES.resolve_list(args.tables) if args.tables else TABLES.names()
     if args.seeds < 1:
@@ -146,7 +146,9 @@ def run(args: argparse.Namespace) -> int:
     for spec in specs:
         dmap = dict(zip(spec.datasets, dataset_names(spec.datasets, synthetic=source.synthetic)))
         cells = collect(spec, measured_lookup(per_table[spec.name], metrics, dmap))
-        caption = caption_for(spec, profile=profile, data=data_desc, seeds=seeds, code=code)
+        table_runs = {(run_of[e], e.protocol) for exps in per_table[spec.name].values() for e in exps if e in run_of}
+        caption = caption_for(spec, profile=profile, data=data_desc, seeds=seeds, code=code,
+                              made_on=made_on(store, table_runs))
         notes = weights_notes(per_table[spec.name])
         if notes:
             caption += "\n\n" + "\n".join(f"*Given weights: {n}.*" for n in notes)
@@ -180,7 +182,7 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
 
     from ..atomic import atomic_write_text
     from ..store import run_id_of
-    from ..tables import LEARNING_COLUMNS, learning_row, render_learning, training_curves_figure
+    from ..tables import LEARNING_COLUMNS, learning_row, made_on, render_learning, training_curves_figure
 
     labels: dict[str, str] = {}     # run id -> the first table label that names it
     for spec in specs:
@@ -206,8 +208,10 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
             histories.append((f"{label} [{rid[:6]}]", json.loads(hist.read_text())))
     order = {"oxford": 0, "synth-oxford": 0}
     rows.sort(key=lambda r: (r["protocol"], order.get(r["dataset"], 1), r["dataset"], r["variant"]))
+    where = made_on(store, [(rid, plan.experiment.protocol) for rid, (plan, _) in needed.items()])
     caption = (f"*Profile `{profile}`, data: {data_desc}, {len(seeds)} seed{'s' if len(seeds) != 1 else ''}, "
-               f"code {code}; every distinct run of the tables {', '.join(s.name for s in specs)}.*")
+               f"code {code}{f', made on {where}' if where else ''}; every distinct run of the tables "
+               f"{', '.join(s.name for s in specs)}.*")
     atomic_write_text(out / "learning.md", render_learning(rows, caption))
     _write_csv(out / "learning.csv", rows, LEARNING_COLUMNS, {"data": data_desc, "code_version": code})
     print(f"wrote {out / 'learning.md'} and .csv")
