@@ -34,22 +34,55 @@ from .errors import PrbenchError
 
 log = logging.getLogger("prbench.regress")
 
-#: AR points a cell may drop before the check fails, measured on the 2-core CI-like machine.
-#: Repeated one-thread runs are bit-identical. An innocent change of the float summation order
-#: (two intra-op threads instead of one) moved the test-set cells by -9.4 to +22.6 points at the
-#: old smoke profile (issue 7) and by -11.0 to +19.2 at the regress profile, the fit cells by
-#: -6.1 to +7.8 (issue 11, 7 cells); another dropout stream (the RNG draws of a loader) moved
-#: PCAN's fit by 10.3 (82.2 against 92.4), the one innocent change measured that reaches the
-#: tolerance; a sign-swapped loss drops every built-in method's fit by
-#: 26 to 58 points (tests/test_regress.py). The tolerance sits above what float order does to the
-#: fit and below what a broken training does; the test-set cells are why the check pins one thread.
-DEFAULT_TOLERANCE = 10.0
+#: AR points a cell may drop below its reference, per metric, before the check fails, when the
+#: reference was made on another numeric platform; measured on the 2-core CI-like machine (results/
+#: README.md, "Numbers that hold on every machine"): across five platforms unchanged code moved the
+#: test-set cells by up to 12.7 points and the fit by up to 19.7 (soe: 56.10 on the reference's
+#: platform, 75.75 portable), the 192-step runs on the smoke tree's 17-submap databases being
+#: that sensitive to the kernels' last bits. On the reference's own platform no tolerance applies:
+#: unchanged code reproduces every cell to the last digit, and a cell that moves fails (MOVED).
+DEFAULT_TOLERANCES = {"recall_at_1pct": 25.0, "recall_at_1": 25.0, "fit_recall_at_1": 25.0}
+#: one number for the --tolerance option's help
+DEFAULT_TOLERANCE = DEFAULT_TOLERANCES["fit_recall_at_1"]
+#: the largest ratio of the fixed tuples' loss after training to before
+#: (:mod:`prbench.train.objective`) of a network that trained: a zero loss gives exactly 1, a
+#: sign-swapped one more than 1; the working trainings measured were at most 0.79 (pnpp_vlad,
+#: native; 0.61 portable: the widest spread of any method). Independent of the reference and of
+#: the platform: it is measured against the same network untrained, on the same machine.
+MAX_OBJECTIVE_RATIO = 0.95
 METRICS = ("recall_at_1pct", "recall_at_1", "fit_recall_at_1")
 COLUMNS = ["cell", "kind", "method", "dataset", "protocol", "profile", "seed", "source",
-           "recall_at_1pct", "recall_at_1", "fit_recall_at_1", "run_id", "code_version"]
+           "recall_at_1pct", "recall_at_1", "fit_recall_at_1", "untrained_fit_recall_at_1", "objective_ratio",
+           "platform", "run_id", "code_version"]
 #: the evaluation set of the method cells (one per method, the baseline protocol's main set)
 DATASET = "oxford"
 RELEASED_MODELS = ("pointnetvlad", "pcan", "lpd", "minkloc")
+
+
+def platform_key(execution: dict | None) -> str:
+    """A run's numeric platform in one token (``cpu/1t/torch2.13.0/portable/AVX2/289e59b5d6``): two
+    cells of the same key computed their kernels alike (prbench/numerics.py)."""
+    if not execution:
+        return ""
+    parts = [execution.get("device", "?")]
+    if "threads" in execution:
+        parts.append(f"{execution['threads']}t")
+    parts.append(f"torch{execution.get('torch', '?')}")
+    if execution.get("gpu"):
+        parts.append(str(execution["gpu"]).replace(" ", "_"))
+    num = execution.get("numerics") or {}
+    if num:
+        parts += [str(num.get("mode", "?")).split(" ")[0], str(num.get("aten", "?")), str(num.get("probe", "?"))]
+    return "/".join(parts)
+
+
+def tolerances_of(tolerance: float | Mapping[str, float] | None) -> dict[str, float]:
+    """Per-metric tolerances: the defaults, or one number for every metric (``--tolerance``)."""
+    if tolerance is None:
+        return dict(DEFAULT_TOLERANCES)
+    if isinstance(tolerance, Mapping):
+        return {m: float(tolerance.get(m, DEFAULT_TOLERANCES[m])) for m in METRICS}
+    return {m: float(tolerance) for m in METRICS}
 
 
 @dataclass
@@ -68,11 +101,24 @@ class Cell:
     code_version: str = ""
     #: AR@1 on the places the cell's network was trained on (a method cell; None for released)
     fit_recall_at_1: float | None = None
+    #: the same of the network it started from, with the data's batch-norm statistics
+    untrained_fit_recall_at_1: float | None = None
+    #: the fixed tuples' loss after training over before (prbench.train.objective)
+    objective_ratio: float | None = None
+    #: :func:`platform_key` of the run's execution
+    platform: str = ""
+
+    @property
+    def fit_gain(self) -> float | None:
+        if self.fit_recall_at_1 is None or self.untrained_fit_recall_at_1 is None:
+            return None
+        return self.fit_recall_at_1 - self.untrained_fit_recall_at_1
 
     def row(self) -> dict:
         d = {c: getattr(self, c) for c in COLUMNS}
-        for m in METRICS:
+        for m in (*METRICS, "untrained_fit_recall_at_1"):
             d[m] = "" if d[m] is None else f"{d[m]:.2f}"
+        d["objective_ratio"] = "" if self.objective_ratio is None else f"{self.objective_ratio:.4f}"
         return d
 
 
@@ -85,9 +131,13 @@ class Outcome:
     reason: str = ""
     diffs: dict = field(default_factory=dict)
 
+    #: "exact" (the reference's platform, every metric to the last digit), "moved" (its platform,
+    #: other numbers: the code, card or data changed the trajectory), "other" (another platform)
+    platform: str = ""
+
     @property
     def failed(self) -> bool:
-        return self.status in ("REGRESSED", "MISSING")
+        return self.status in ("REGRESSED", "MISSING", "NOT TRAINED", "MOVED")
 
 
 def read_reference(path: str | os.PathLike) -> dict[str, Cell]:
@@ -106,14 +156,17 @@ def read_reference(path: str | os.PathLike) -> dict[str, Cell]:
     cells: dict[str, Cell] = {}
     for line, row in enumerate(reader, start=2):
         try:
-            values = {m: (float(row[m]) if row.get(m) not in (None, "") else None) for m in METRICS}
+            values = {m: (float(row[m]) if row.get(m) not in (None, "") else None)
+                      for m in (*METRICS, "untrained_fit_recall_at_1", "objective_ratio")}
             seed = int(row.get("seed") or 0)
         except ValueError as e:
             raise PrbenchError(f"{path}, line {line}: {e}", hint="regenerate it with prbench regress --update") from None
         cells[row["cell"]] = Cell(row["cell"], row.get("kind") or "method", row.get("method", ""),
                                   row.get("dataset", ""), row.get("protocol", ""), row.get("profile", ""), seed,
                                   row.get("source") or "built-in", values["recall_at_1pct"], values["recall_at_1"],
-                                  row.get("run_id", ""), row.get("code_version", ""), values["fit_recall_at_1"])
+                                  row.get("run_id", ""), row.get("code_version", ""), values["fit_recall_at_1"],
+                                  values["untrained_fit_recall_at_1"], values["objective_ratio"],
+                                  row.get("platform") or "")
     return cells
 
 
@@ -129,8 +182,17 @@ def write_reference(path: str | os.PathLike, cells: Iterable[Cell]) -> None:
 
 
 def compare(reference: Mapping[str, Cell], measured: Mapping[str, Cell], skipped: Mapping[str, str],
-            tolerance: float) -> list[Outcome]:
-    """Each cell's outcome; ``skipped`` maps a cell that could not be measured here to why."""
+            tolerance: float | Mapping[str, float] | None = None, *,
+            max_objective_ratio: float = MAX_OBJECTIVE_RATIO, exact_on_same_platform: bool = True) -> list[Outcome]:
+    """Each cell's outcome; ``skipped`` maps a cell that could not be measured here to why.
+
+    A measured method cell whose training did not lower the fixed tuples' loss enough
+    (``objective_ratio`` above ``max_objective_ratio``) is ``NOT TRAINED``, whatever its reference
+    says; else, on the reference's own numeric platform (``platform_key`` equal), a cell whose
+    numbers are not the reference's to the last digit is ``MOVED`` (``exact_on_same_platform``),
+    and on another platform a metric below its reference by more than its tolerance
+    (:func:`tolerances_of`) makes it ``REGRESSED``. ``Outcome.platform`` says which case it is."""
+    tol = tolerances_of(tolerance)
     out = []
     for name in sorted(set(reference) | set(measured), key=lambda n: (n.startswith("released/"), n)):
         ref, got = reference.get(name), measured.get(name)
@@ -140,19 +202,36 @@ def compare(reference: Mapping[str, Cell], measured: Mapping[str, Cell], skipped
             else:
                 out.append(Outcome(name, "MISSING", ref, None, "in the reference but not measured"))
             continue
+        untrained = (got.kind == "method" and got.objective_ratio is not None
+                     and not got.objective_ratio <= max_objective_ratio)      # NaN included
+        untrained_reason = (f"training did not lower the fixed tuples' loss: ratio {got.objective_ratio:.3f} "
+                            f"(a network that trains: at most {max_objective_ratio:g}; weights that do not move: "
+                            f"1)" if untrained else "")
         if ref is None:
-            out.append(Outcome(name, "new", None, got, "not in the reference (prbench regress --update records it)"))
+            out.append(Outcome(name, "NOT TRAINED" if untrained else "new", None, got,
+                               untrained_reason or "not in the reference (prbench regress --update records it)"))
             continue
         diffs = {m: getattr(got, m) - getattr(ref, m) for m in METRICS
                  if getattr(got, m) is not None and getattr(ref, m) is not None}
-        dropped = [m for m, d in diffs.items() if d < -tolerance - 1e-9]
-        if dropped:
+        same = bool(ref.platform) and ref.platform == got.platform
+        platform = ("exact" if all(abs(d) < 5e-3 for d in diffs.values()) else "moved") if same else "other"
+        if got.kind == "released":
+            platform = "exact" if all(abs(d) < 5e-3 for d in diffs.values()) else "moved"
+        dropped = [m for m, d in diffs.items() if d < -tol[m] - 1e-9]
+        if untrained:
+            status, reason = "NOT TRAINED", untrained_reason
+        elif platform == "moved" and got.kind == "method" and exact_on_same_platform:
+            status = "MOVED"
+            reason = ("the reference's own numeric platform, other numbers: the code, card or data changed the "
+                      "trajectory (" + ", ".join(f"{_label(m)} {d:+.2f}" for m, d in diffs.items() if abs(d) >= 5e-3)
+                      + "); prbench regress --update if intended")
+        elif dropped:
             status, reason = "REGRESSED", ", ".join(f"{_label(m)} {diffs[m]:+.2f}" for m in dropped)
-        elif any(d > tolerance + 1e-9 for d in diffs.values()):
+        elif any(d > tol[m] + 1e-9 for m, d in diffs.items()):
             status, reason = "improved", "above the reference by more than the tolerance"
         else:
             status, reason = "ok", ""
-        out.append(Outcome(name, status, ref, got, reason, diffs))
+        out.append(Outcome(name, status, ref, got, reason, diffs, platform))
     return out
 
 
@@ -160,8 +239,14 @@ def _label(metric: str) -> str:
     return {"recall_at_1pct": "AR@1%", "recall_at_1": "AR@1", "fit_recall_at_1": "fit AR@1"}[metric]
 
 
-def format_outcomes(outcomes: Sequence[Outcome], tolerance: float) -> str:
+#: what the report's "platform" column says
+PLATFORM_WORDS = {"exact": "same, exact", "moved": "same, moved", "other": "other", "": "–"}
+
+
+def format_outcomes(outcomes: Sequence[Outcome], tolerance: float | Mapping[str, float] | None = None) -> str:
     from tabulate import tabulate
+
+    tol = tolerances_of(tolerance)
 
     def v(c: Cell | None, m: str) -> str:
         return "–" if c is None or getattr(c, m) is None else f"{getattr(c, m):.2f}"
@@ -172,10 +257,15 @@ def format_outcomes(outcomes: Sequence[Outcome], tolerance: float) -> str:
         for m in METRICS:
             d = o.diffs.get(m)
             line += [v(o.reference, m), v(o.measured, m), "–" if d is None else f"{d:+.2f}"]
-        line += [o.status, o.reason]
+        got = o.measured
+        line += ["–" if got is None or got.objective_ratio is None else f"{got.objective_ratio:.3f}",
+                 PLATFORM_WORDS.get(o.platform, o.platform), o.status, o.reason]
         rows.append(line)
+    same = len({tol[m] for m in METRICS}) == 1
+    note = (f"tolerance {tol['fit_recall_at_1']:g} points" if same else
+            f"tolerance {tol['recall_at_1']:g} points test set, {tol['fit_recall_at_1']:g} fit")
     headers = ["cell", "ref AR@1%", "AR@1%", "Δ", "ref AR@1", "AR@1", "Δ", "ref fit AR@1", "fit AR@1", "Δ",
-               "status", f"note (tolerance {tolerance:g} points)"]
+               "loss ratio", "platform", "status", f"note ({note})"]
     return tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
 
 

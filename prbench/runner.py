@@ -477,13 +477,60 @@ class Runner:
         the baseline that says what training added. ``["data_statistics"]``: the same weights with
         every batch norm's statistics averaged over 20 training batches
         (:func:`prbench.train.calibrate_batch_norms`), the network a training step actually sees."""
+        return self._untrained_on(run, exp, self.evaluation_set(dataset))
+
+    def evaluate_untrained_fit(self, run: RunFolder, exp: Experiment) -> dict:
+        """:meth:`evaluate_untrained` on the places ``exp`` trains on (the untrained side of
+        :meth:`evaluate_fit`): what the fit would be if training did nothing. ``prbench regress``
+        fails a cell whose fit does not rise above it (:data:`prbench.regress.MIN_FIT_GAIN`)."""
+        from .data.queries import training_places_set
+
+        with self.store.lock(run):
+            return self._untrained_on(run, exp, training_places_set(self.training_set(exp.protocol)))
+
+    def evaluate_objective(self, run: RunFolder, exp: Experiment) -> dict:
+        """The fixed measuring loss on fixed training tuples (:mod:`prbench.train.objective`) of the
+        trained network and of the network it started from, and their ratio (``ratio`` 1: the
+        weights did not move; below 1: training lowered the objective). Stored in the run folder
+        (``objective.json``) for its checkpoint."""
+        import json
+
+        from .atomic import atomic_write_json
+        from .embed import resolve_device
+        from .train import initial_model
+        from .train.objective import TUPLES, fixed_tuple_loss
+
+        path = run.path / "objective.json"
+        ts = self.training_set(exp.protocol)
+        key = {"checkpoint": run.manifest.get("checkpoint"), "data_hash": ts.data_hash, "tuples": TUPLES}
+        if path.is_file():
+            try:
+                stored = json.loads(path.read_text())
+                if all(stored.get(k) == v for k, v in key.items()):
+                    return stored
+            except (OSError, json.JSONDecodeError):
+                log.warning("%s is unreadable; it will be recomputed", path)
+        card = exp.card()
+        tr = card.data.get("train", {})
+        kw = dict(num_points=int(card.get("model.num_points", 4096)), positives=int(tr.get("positives", 2)),
+                  negatives=int(tr.get("negatives", 8)), queries_per_batch=int(tr.get("queries_per_batch", 1)),
+                  device=resolve_device(self.device))
+        with self.store.lock(run):
+            trained = fixed_tuple_loss(self._model(self.store.load(run.path), card), ts, self.source.root, **kw)
+        untrained = fixed_tuple_loss(initial_model(card, exp.seed), ts, self.source.root, **kw)
+        out = {**key, "loss": "lazy_quadruplet(margin=0.5, second_margin=0.2), training mode",
+               "trained": trained, "untrained": untrained,
+               "ratio": trained / untrained if untrained > 0 else float("nan")}
+        atomic_write_json(path, out)
+        return out
+
+    def _untrained_on(self, run: RunFolder, exp: Experiment, es) -> dict:
         import json
 
         from .embed import resolve_device
         from .atomic import atomic_write_json
         from .train import calibrate_batch_norms, initial_model
 
-        es = self.evaluation_set(dataset)
         path = run.untrained_metrics_path(es.dataset)
         if path.is_file():
             try:

@@ -33,6 +33,42 @@ def test_compare_classifies_every_cell():
     assert out["g/x"].status == "MISSING"
 
 
+def test_a_cell_that_did_not_train_fails_whatever_its_reference_and_the_platform_is_named():
+    def measured(name, a1, ratio, platform="cpu/1t/torch2.13.0/portable/AVX2/aaaa"):
+        c = cell(name, a1, a1)
+        c.fit_recall_at_1, c.objective_ratio, c.platform = 90.0, ratio, platform
+        return c
+
+    ref = {c.cell: c for c in [measured("a/x", 50.0, 0.5), measured("b/x", 50.0, 0.5), measured("c/x", 50.0, 0.5),
+                               measured("d/x", 50.0, 0.5)]}
+    got = {c.cell: c for c in [measured("a/x", 50.0, 0.5),                    # same platform, same numbers
+                               measured("b/x", 52.0, 1.0),                    # weights that never moved
+                               measured("c/x", 50.0, float("nan")),           # no measurable objective
+                               measured("d/x", 47.0, 0.94, "cpu/1t/torch2.13.0/native/AVX2/bbbb"),
+                               measured("n/x", 50.0, 1.3)]}                   # new, and trained backwards
+    out = {o.cell: o for o in compare(ref, got, {}, tolerance=5.0)}
+    assert out["a/x"].status == "ok" and out["a/x"].platform == "exact"
+    assert out["b/x"].status == "NOT TRAINED" and out["b/x"].failed and "ratio 1.000" in out["b/x"].reason
+    assert out["b/x"].platform == "moved"
+    # on the reference's own platform a cell that moves fails, however little; on another it may
+    # move within the tolerance
+    moved = measured("a/x", 49.99, 0.5)
+    (o,) = compare({"a/x": ref["a/x"]}, {"a/x": moved}, {}, tolerance=5.0)
+    assert o.status == "MOVED" and o.failed and "AR@1 -0.01" in o.reason and "--update" in o.reason
+    moved.platform = "cpu/1t/torch2.13.0/native/AVX2/bbbb"
+    (o,) = compare({"a/x": ref["a/x"]}, {"a/x": moved}, {}, tolerance=5.0)
+    assert o.status == "ok" and o.platform == "other"
+    assert out["c/x"].status == "NOT TRAINED"
+    assert out["d/x"].status == "ok" and out["d/x"].platform == "other"     # 0.94 is under the 0.95 bar
+    assert out["n/x"].status == "NOT TRAINED" and out["n/x"].failed
+    # per-metric tolerances (another platform than the reference's)
+    ref2 = {"e/x": measured("e/x", 50.0, 0.5)}
+    drop = measured("e/x", 40.0, 0.5, "cpu/1t/torch2.13.0/native/AVX2/bbbb")
+    drop.fit_recall_at_1 = 80.0
+    (o,) = compare(ref2, {"e/x": drop}, {}, {"recall_at_1pct": 12.0, "recall_at_1": 12.0, "fit_recall_at_1": 8.0})
+    assert o.status == "REGRESSED" and o.reason == "fit AR@1 -10.00"
+
+
 def test_reference_round_trip_and_bad_files(tmp_path):
     path = tmp_path / "ref.csv"
     cells = [cell("soe/synth-oxford", 12.345, 6.0), Cell("released/pcan/business", "released", "pcan",
@@ -91,12 +127,16 @@ def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
 
 
-def test_a_sign_swapped_loss_regresses_every_built_in_method(synthetic_smoke_root, tmp_path, capsys):
-    """Issue 11: at the regress profile, training with the lazy quadruplet loss of swapped sign
-    (tests/broken_methods.py) drops every built-in method's cell below the committed reference by
-    more than the tolerance, so the check sees each method's training and not only its untrained
-    network (at the smoke profile it caught one method of seven). The test-set recall alone does
-    not move for the batch-normalised backbones; the recall of the training places does."""
+@pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "zero_lazy_quadruplet"])
+def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
+    """Issue 23: at the regress profile, training with the lazy quadruplet loss of swapped sign, or
+    with one whose gradients are zero (tests/broken_methods.py), fails every built-in method's
+    cell, on whichever numeric platform this process computes (the test runs in the default native
+    mode, the reference was made in the portable one). What catches both on every platform is the
+    loss ratio (a fixed loss on fixed tuples after training over before, measured against the
+    same network untrained on this machine): 1 for a zero loss, above 1 for a backwards one, at
+    most 0.79 for every method's working training on the platforms measured
+    (results/README.md, "Numbers that hold on every machine")."""
     from prbench.regress import method_source
     from prbench.registry import METHODS
 
@@ -105,13 +145,15 @@ def test_a_sign_swapped_loss_regresses_every_built_in_method(synthetic_smoke_roo
     assert len(built_in) == 7
     recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
     assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
-    assert all(reference[f"{m}/synth-oxford"].fit_recall_at_1 is not None for m in built_in)
+    assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
     rc = main(["-q", "regress", "--methods", ",".join(built_in), "--reference", str(REFERENCE), "--synthetic",
                "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path), "--plugin", "broken_methods",
-               "--set", "loss.name=sign_swapped_lazy_quadruplet"])
+               "--set", f"loss.name={loss}"])
     out = capsys.readouterr().out
     assert rc == 1
     for m in built_in:
         line = next(line for line in out.splitlines() if line.startswith(f"| {m}/synth-oxford "))
-        assert "REGRESSED" in line and f"{reference[f'{m}/synth-oxford'].fit_recall_at_1:.2f}" in line, line
+        assert "NOT TRAINED" in line, line
+        ratio = float(line.split("|")[11])
+        assert ratio == 1.0 if loss.startswith("zero") else ratio > 1.0, line
     assert f"FAILED: {len(built_in)} cells" in out

@@ -37,9 +37,12 @@ def test_the_code_version_covers_every_module_that_decides_a_result():
     pkg = Path(prbench.__file__).resolve().parent
     files = {f.relative_to(pkg).as_posix() for f in result_code_files()}
     # the training package but its continuation of shorter runs, which takes no step
-    # (tests/test_extend.py shows the continued run is the run from scratch, bit for bit)
-    assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} - {"train/continuation.py"} <= files
-    assert "train/continuation.py" not in files
+    # (tests/test_extend.py shows the continued run is the run from scratch, bit for bit), and the
+    # loss-ratio measurement, which reads a trained run; numerics.py is out too: what it does to
+    # the kernels is in the identity as the kernel probe (prbench.store.execution)
+    outside = {"train/continuation.py", "train/objective.py"}
+    assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} - outside <= files
+    assert not (outside | {"numerics.py"}) & files
     assert {"models.py", "losses.py", "evaluate.py", "embed.py", "weights.py", "nn/layers.py",
             "data/tuples.py", "data/queries.py", "data/layout.py", "data/files.py", "data/runs.py",
             "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",

@@ -66,11 +66,14 @@ def fixed_tuple_loss(model, card, ts, root, n=160):
     return float(np.mean(values))
 
 
-def test_smoke_training_reduces_the_loss_and_raises_recall(street_world_tree, tmp_path):
-    # 12 epochs of the smoke recipe (144 steps). With farthest point sampling (issue 11) the
-    # untrained network already finds 71.9 % of the test region, and the first few dozen steps
-    # raise the loss before lowering it (measured, lr 1e-4: 0.67 -> 0.80 after 36 steps, 0.37 after
-    # 144; recall 71.9 -> 58.3 after 36, 74.5 after 144)
+def test_smoke_training_reduces_the_loss(street_world_tree, tmp_path):
+    # 12 epochs of the smoke recipe (144 steps): the fixed tuples' loss falls by more than 30 % on
+    # every numeric platform. This test also asserted that the street world's test-region recall
+    # rises (71.9 -> 74.5 where it was written); on another numeric platform the same run ends at
+    # 64.1 (issue 23): so short a run does not move unseen places' recall by more than what the
+    # kernels do, so the assertion measured the platform. Training that shows in recall is the
+    # regression check's (fit and loss ratio on every platform, tests/test_regress.py) and the cpu
+    # profile's (results/learning.md).
     root, ts, es = street_world_tree
     card = load_card("methods", METHOD, profile="smoke", overrides=["train.epochs=12"])
     untrained = initial_model(card, 0)  # the engine's initial network for seed 0
@@ -78,8 +81,6 @@ def test_smoke_training_reduces_the_loss_and_raises_recall(street_world_tree, tm
     assert result.complete and result.steps == 144
     before, after = fixed_tuple_loss(untrained, card, ts, root), fixed_tuple_loss(result.model, card, ts, root)
     assert after < 0.7 * before, (before, after)
-    r0, r1 = recall_at_1pct(untrained, root, es), recall_at_1pct(result.model, root, es)
-    assert r1 > r0, (r0, r1)
 
 
 def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(synthetic_smoke_root, tmp_path):

@@ -14,12 +14,19 @@ HELP = "check recall against the stored reference (non-zero exit when a cell dro
 DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare them with the reference CSV:
 every registered method (built-in and plugin) trained at the profile (default `regress`: the smoke
 tree, 192 training steps) with seed 0 on the synthetic benchmark's baseline protocol, measured by
-AR@1% and AR@1 on synth-oxford and by "fit AR@1", the recall of the places it was trained on (the
-metric a broken training moves for every method), plus the evaluator on the descriptors released
-by the PointNetVLAD, PCAN, LPD-Net and MinkLoc3D authors (when tests/data/released-descriptors is
-present). Exit 1 when a metric drops by more than the tolerance or a reference cell is not
-measured; a cell that improves is reported, not failed. --update rewrites the reference and says
-what changed.
+AR@1% and AR@1 on synth-oxford, by "fit AR@1", the recall of the places it was trained on, and by
+the "loss ratio": a fixed loss on fixed training tuples after training over before, which a
+training that does not train (a zero or constant loss: 1) or trains backwards (above 1) cannot
+pass; plus the evaluator on the descriptors released by the PointNetVLAD, PCAN, LPD-Net and
+MinkLoc3D authors (when tests/data/released-descriptors is present).
+
+Exit 1 when a cell's loss ratio is above 0.95 (NOT TRAINED), a metric drops below the reference by
+more than its tolerance (REGRESSED) or a reference cell is not measured; a cell that improves is
+reported, not failed. The check runs in the portable numeric mode (PRBENCH_NUMERICS=native to use
+this machine's kernels): on any x86-64 machine with AVX2 unchanged code then reproduces the
+reference to the last digit ("same, exact"); on another numeric platform the cells move within
+the tolerances measured across platforms and seeds. --update rewrites the reference and says what
+changed.
 
 examples:
   prbench regress                       # regress profile, results/reference/regress.csv
@@ -29,17 +36,23 @@ examples:
 
 log = logging.getLogger("prbench.regress")
 
+#: the check runs in the portable numeric mode unless PRBENCH_NUMERICS says otherwise: then every
+#: x86-64 machine with AVX2 computes the reference's bits (prbench/numerics.py)
+NUMERICS = "portable"
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..regress import DEFAULT_TOLERANCE
+    from ..regress import DEFAULT_TOLERANCES
 
     add_profile_argument(p, default="regress",
                          help="regress, smoke, cpu or paper (default regress: long enough that training moves every "
                               "method)")
     p.add_argument("--reference", default=None, metavar="CSV",
                    help="the reference (default: <results>/reference/<profile>.csv)")
-    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="POINTS",
-                   help=f"AR points a cell may drop (default {DEFAULT_TOLERANCE:g}, measured over seeds)")
+    p.add_argument("--tolerance", type=float, default=None, metavar="POINTS",
+                   help=f"AR points any metric of a cell may drop (default {DEFAULT_TOLERANCES['recall_at_1']:g} "
+                        f"for the test set, {DEFAULT_TOLERANCES['fit_recall_at_1']:g} for the fit: the spread "
+                        f"measured across numeric platforms and seeds)")
     p.add_argument("--update", action="store_true", help="rewrite the reference with what is measured now")
     p.add_argument("--methods", default=None, help="only these methods (default: every registered method)")
     add_overrides_argument(p, "override a card key for every method (e.g. to check that a broken one is caught)")
@@ -57,13 +70,14 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import METHODS
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
-    from ..regress import (DATASET, Cell, compare, format_outcomes, method_source, read_reference,
+    from ..numerics import describe, fingerprint
+    from ..regress import (DATASET, Cell, compare, format_outcomes, method_source, platform_key, read_reference,
                            released_cells, released_dir, write_reference)
     from ..runner import Runner, experiment
     from ..store import code_version
 
     resolve_profile(args.profile, args.device)
-    if args.tolerance < 0:
+    if args.tolerance is not None and args.tolerance < 0:
         raise PrbenchError(f"--tolerance must be at least 0, got {args.tolerance}")
     if args.update and args.overrides:
         raise PrbenchError("--update with --set would record a modified method as the reference",
@@ -93,10 +107,14 @@ def run(args: argparse.Namespace) -> int:
         run_, metrics = runner.run(e, [dataset])
         m = metrics[dataset]
         fit = runner.evaluate_fit(run_, e)
+        untrained_fit = runner.evaluate_untrained_fit(run_, e)["data_statistics"]
+        objective = runner.evaluate_objective(run_, e)
         name = f"{e.method}/{dataset}"
         measured[name] = Cell(name, "method", e.method, dataset, e.protocol, e.profile, e.seed, method_source(e.method),
                               round(float(m["recall_at_1pct"]), 2), round(float(m["recall_at_1"]), 2),
-                              run_.run_id, code, round(float(fit["recall_at_1"]), 2))
+                              run_.run_id, code, round(float(fit["recall_at_1"]), 2),
+                              round(float(untrained_fit["recall_at_1"]), 2), round(float(objective["ratio"]), 4),
+                              platform_key((run_.manifest.get("identity") or {}).get("execution")))
     skipped: dict[str, str] = {}
     if released is not None:
         measured.update(released_cells(released))
@@ -113,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     outcomes = compare(reference, measured, skipped, args.tolerance)
     label = "" if not args.overrides else f", --set {' '.join(args.overrides)}"
     print(f"\nregression check: profile {args.profile}, {source.describe()}, reference {ref_path}{label}")
+    print(f"numerics: {describe(fingerprint())} (platform column: same as the reference's, or other)")
     print(format_outcomes(outcomes, args.tolerance))
     print(f"{time.perf_counter() - t0:.1f} s")
 
@@ -127,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     failed = [o for o in outcomes if o.failed]
     if failed:
-        print(f"\nFAILED: {len(failed)} cell{'s' if len(failed) != 1 else ''} dropped or went missing: "
+        print(f"\nFAILED: {len(failed)} cell{'s' if len(failed) != 1 else ''} dropped, did not train or went missing: "
               + ", ".join(o.cell for o in failed))
         return 1
     print("\nno regression")

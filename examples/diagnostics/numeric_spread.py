@@ -1,0 +1,115 @@
+"""The spread of the regression check's cells across numeric platforms and seeds (issue 23).
+
+One process per platform (the kernel variables must be set before torch starts), each training
+every registered method at a profile (default ``regress``) for the seeds and losses asked, through
+the run store as ``prbench regress`` does, and appending one CSV row per cell: the test-set AR@1%
+and AR@1, the fit AR@1, the untrained network's fit (with the data's batch-norm statistics) and
+the gain, with the platform's fingerprint. The platforms are simulated on one machine::
+
+    python examples/diagnostics/numeric_spread.py --out spread.csv \\
+        --platform portable: \\
+        --platform native: \\
+        --platform aten-default:PRBENCH_NUMERICS=native,ATEN_CPU_CAPABILITY=default \\
+        --seeds 0,1,2 --losses lazy_quadruplet,sign_swapped_lazy_quadruplet,zero_lazy_quadruplet
+
+``--platform NAME:VAR=VALUE,...`` names a platform and the environment that makes it (nothing
+after the colon: the default environment; a name that starts with ``portable`` adds
+``PRBENCH_NUMERICS=portable``). The broken losses come from ``tests/broken_methods.py``.
+Results go to a run store per platform under ``--results`` (default a folder beside ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+COLUMNS = ["platform", "env", "mode", "aten", "probe", "profile", "seed", "loss", "method", "recall_at_1pct",
+           "recall_at_1", "fit_recall_at_1", "untrained_fit_recall_at_1", "fit_gain", "objective_trained",
+           "objective_untrained", "objective_ratio", "run_id"]
+
+
+def _child(args: argparse.Namespace) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
+    import broken_methods  # noqa: F401  (registers the broken losses)
+
+    from prbench.catalog import METHODS
+    from prbench.commands._common import apply_threads
+    from prbench.data.sources import dataset_names, resolve_source
+    from prbench.numerics import fingerprint
+    from prbench.regress import DATASET
+    from prbench.runner import Runner, experiment
+    from prbench.store import RunStore
+
+    apply_threads(1)
+    fp = fingerprint()
+    source = resolve_source(None, synthetic=True, size="smoke")
+    store = RunStore(args.results)
+    runner = Runner(source, store, progress=False)
+    (dataset,) = dataset_names([DATASET], synthetic=True)
+    methods = args.methods.split(",") if args.methods else METHODS.names()
+    out = Path(args.out)
+    for seed in [int(s) for s in args.seeds.split(",")]:
+        for loss in args.losses.split(","):
+            for m in methods:
+                overrides = [] if loss == "card" else [f"loss.name={loss}"]
+                e = experiment(m, "baseline", args.profile, overrides, seed=seed)
+                run_, metrics = runner.run(e, [dataset])
+                fit = runner.evaluate_fit(run_, e)["recall_at_1"]
+                untrained = runner.evaluate_untrained_fit(run_, e)["data_statistics"]["recall_at_1"]
+                obj = runner.evaluate_objective(run_, e)
+                row = {"platform": args.name, "env": args.env, "mode": fp["mode"], "aten": fp["aten"],
+                       "probe": fp["probe"], "profile": args.profile, "seed": seed, "loss": loss, "method": m,
+                       "recall_at_1pct": f"{metrics[dataset]['recall_at_1pct']:.2f}",
+                       "recall_at_1": f"{metrics[dataset]['recall_at_1']:.2f}", "fit_recall_at_1": f"{fit:.2f}",
+                       "untrained_fit_recall_at_1": f"{untrained:.2f}", "fit_gain": f"{fit - untrained:.2f}",
+                       "objective_trained": f"{obj['trained']:.4f}", "objective_untrained": f"{obj['untrained']:.4f}",
+                       "objective_ratio": f"{obj['ratio']:.4f}", "run_id": run_.run_id}
+                new = not out.is_file()
+                with out.open("a", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=COLUMNS)
+                    if new:
+                        w.writeheader()
+                    w.writerow(row)
+                print(json.dumps(row), flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True)
+    p.add_argument("--platform", action="append", default=[], metavar="NAME:VAR=VALUE,...")
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--losses", default="card", help="'card' is each method's own loss")
+    p.add_argument("--methods", default=None)
+    p.add_argument("--profile", default="regress")
+    p.add_argument("--results", default=None)
+    p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--name", default="", help=argparse.SUPPRESS)
+    p.add_argument("--env", default="", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        _child(args)
+        return
+    for spec in args.platform or ["portable:"]:
+        name, _, env_text = spec.partition(":")
+        env = dict(os.environ)
+        for kv in filter(None, env_text.split(",")):
+            k, _, v = kv.partition("=")
+            env[k] = v
+        if name.startswith("portable"):        # a portable platform, whatever else its environment says
+            env.setdefault("PRBENCH_NUMERICS", "portable")
+        results = args.results or str(Path(args.out).with_suffix("")) + "-runs"
+        cmd = [sys.executable, __file__, "--child", "--out", args.out, "--seeds", args.seeds, "--losses",
+               args.losses, "--profile", args.profile, "--results", str(Path(results) / name), "--name", name,
+               "--env", env_text]
+        if args.methods:
+            cmd += ["--methods", args.methods]
+        subprocess.run(cmd, env=env, check=True)
+
+
+if __name__ == "__main__":
+    main()
