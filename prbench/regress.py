@@ -35,13 +35,15 @@ from .errors import PrbenchError
 log = logging.getLogger("prbench.regress")
 
 #: AR points a cell may drop below its reference, per metric, before the check fails, when the
-#: reference was made on another numeric platform; measured on the 2-core CI-like machine (results/
-#: README.md, "Numbers that hold on every machine"): across five platforms unchanged code moved the
-#: test-set cells by up to 12.7 points and the fit by up to 19.7 (soe: 56.10 on the reference's
-#: platform, 75.75 portable), the 192-step runs on the smoke tree's 17-submap databases being
-#: that sensitive to the kernels' last bits. On the reference's own platform no tolerance applies:
-#: unchanged code reproduces every cell to the last digit, and a cell that moves fails (MOVED).
-DEFAULT_TOLERANCES = {"recall_at_1pct": 25.0, "recall_at_1": 25.0, "fit_recall_at_1": 25.0}
+#: reference was made on another numeric platform: 1.5x the largest difference measured between
+#: simulated platforms for unchanged code (results/README.md, "Numbers that hold on every
+#: machine"): 25.9 points of test-set AR@1 (pnpp_vlad: 12.80 with ATen's DEFAULT kernels, 38.69
+#: portable) and 21.4 of fit (soe: 54.34 and 75.75). The 192-step runs on the smoke tree's
+#: 17-submap databases are that sensitive to the kernels' last bits, so across platforms these
+#: catch a collapse, not a few points; what catches a training that does not train is the loss
+#: ratio, on every platform. On the reference's own platform no tolerance applies: unchanged code
+#: reproduces every cell to the last digit, and a cell that moves fails (MOVED).
+DEFAULT_TOLERANCES = {"recall_at_1pct": 40.0, "recall_at_1": 40.0, "fit_recall_at_1": 32.0}
 #: one number for the --tolerance option's help
 DEFAULT_TOLERANCE = DEFAULT_TOLERANCES["fit_recall_at_1"]
 #: the largest ratio of the fixed tuples' loss after training to before
