@@ -8,14 +8,20 @@ A *cell* is a set of numbers that must not drop:
   own places (:func:`prbench.data.build.training_places_set`). The fit is what makes the check see
   training: at a CI budget the test-set recall of the batch-normalised backbones (PointOE,
   PointNet++) does not move when their loss is broken, their fit does (tests/test_regress.py).
+  Beside them each cell records the untrained network's fit and the *loss ratio*
+  (:mod:`prbench.train.objective`: a fixed loss on fixed training tuples after training over
+  before), which fails a training that does not train or trains backwards on every numeric
+  platform, and its numeric platform (:func:`platform_key`): on the reference's own platform a cell
+  must be exact, on another within the tolerances measured across platforms.
   The runs go through the run store, so a second check reuses them;
 * ``released/<model>/business``: the evaluator on the descriptors released by the PointNetVLAD,
   PCAN, LPD-Net and MinkLoc3D authors (``tests/data/released-descriptors`` of a checkout), when that folder is
   present; these pin the evaluator to outside numbers.
 
 The reference is a CSV (``results/reference/<profile>.csv``). :func:`compare` classifies each
-cell: ``ok``, ``improved`` (reported, not a failure), ``REGRESSED`` (a metric dropped by more than
-the tolerance), ``MISSING`` (in the reference, not measured, and no reason to skip it), ``new``
+cell: ``ok``, ``improved`` (reported, not a failure), ``NOT TRAINED`` (the loss ratio above
+:data:`MAX_OBJECTIVE_RATIO`), ``MOVED`` (the reference's platform, other numbers), ``REGRESSED``
+(another platform, a metric dropped by more than its tolerance), ``MISSING`` (in the reference, not measured, and no reason to skip it), ``new``
 (measured, not in the reference), or ``skipped`` (a plugin method that is not installed, or the
 released descriptors that are not on this machine).
 """
@@ -38,19 +44,20 @@ log = logging.getLogger("prbench.regress")
 #: reference was made on another numeric platform: 1.5x the largest difference measured between
 #: simulated platforms for unchanged code (results/README.md, "Numbers that hold on every
 #: machine"): 25.9 points of test-set AR@1 (pnpp_vlad: 12.80 with ATen's DEFAULT kernels, 38.69
-#: portable) and 21.4 of fit (soe: 54.34 and 75.75). The 192-step runs on the smoke tree's
+#: portable) and 24.1 of fit (soe: 51.67 with MKL COMPATIBLE and ATen DEFAULT, 75.75 portable). The 192-step runs on the smoke tree's
 #: 17-submap databases are that sensitive to the kernels' last bits, so across platforms these
 #: catch a collapse, not a few points; what catches a training that does not train is the loss
 #: ratio, on every platform. On the reference's own platform no tolerance applies: unchanged code
 #: reproduces every cell to the last digit, and a cell that moves fails (MOVED).
-DEFAULT_TOLERANCES = {"recall_at_1pct": 40.0, "recall_at_1": 40.0, "fit_recall_at_1": 32.0}
+DEFAULT_TOLERANCES = {"recall_at_1pct": 40.0, "recall_at_1": 40.0, "fit_recall_at_1": 36.0}
 #: one number for the --tolerance option's help
 DEFAULT_TOLERANCE = DEFAULT_TOLERANCES["fit_recall_at_1"]
 #: the largest ratio of the fixed tuples' loss after training to before
 #: (:mod:`prbench.train.objective`) of a network that trained: a zero loss gives exactly 1, a
-#: sign-swapped one more than 1; the working trainings measured were at most 0.79 (pnpp_vlad,
-#: native; 0.61 portable: the widest spread of any method). Independent of the reference and of
-#: the platform: it is measured against the same network untrained, on the same machine.
+#: sign-swapped one more than 1.89 on every platform measured; the working trainings were at most
+#: 0.82 (pnpp_vlad, portable seed 1; 0.61 at seed 0, 0.79 native: the widest spread of any
+#: method). Independent of the reference and of the platform: it is measured against the same
+#: network untrained, on the same machine.
 MAX_OBJECTIVE_RATIO = 0.95
 METRICS = ("recall_at_1pct", "recall_at_1", "fit_recall_at_1")
 COLUMNS = ["cell", "kind", "method", "dataset", "protocol", "profile", "seed", "source",
@@ -109,12 +116,6 @@ class Cell:
     objective_ratio: float | None = None
     #: :func:`platform_key` of the run's execution
     platform: str = ""
-
-    @property
-    def fit_gain(self) -> float | None:
-        if self.fit_recall_at_1 is None or self.untrained_fit_recall_at_1 is None:
-            return None
-        return self.fit_recall_at_1 - self.untrained_fit_recall_at_1
 
     def row(self) -> dict:
         d = {c: getattr(self, c) for c in COLUMNS}

@@ -135,7 +135,7 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     mode, the reference was made in the portable one). What catches both on every platform is the
     loss ratio (a fixed loss on fixed tuples after training over before, measured against the
     same network untrained on this machine): 1 for a zero loss, above 1 for a backwards one, at
-    most 0.79 for every method's working training on the platforms measured
+    most 0.82 for every method's working training on the platforms and seeds measured
     (results/README.md, "Numbers that hold on every machine")."""
     from prbench.regress import method_source
     from prbench.registry import METHODS
