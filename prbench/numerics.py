@@ -23,8 +23,8 @@ Modes (``PRBENCH_NUMERICS``):
 * ``portable`` (``prbench regress``'s default): prbench sets those two variables before torch's
   first kernel, so that a CPU run computes the same bits on any x86-64 machine with AVX2 and FMA.
   It costs MKL's vector kernels: a training step takes 2.0x (SOE-Net) to 2.6x (PN_VLAD) as long
-  at the regress and cpu profiles (results/performance.md, "Numeric modes"; results/README.md, "Numbers that hold on
-  every machine", measures what it removes).
+  at the regress and cpu profiles (results/performance.md, "Numeric modes"; results/README.md,
+  "Numbers that hold on every machine", measures what it removes).
 
 Whatever the mode, :func:`fingerprint` says what is in force, including a *kernel probe*: the
 hash of a few fixed computations through the kernels a training step uses (seeded ``randn``,
@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
+import math
 import os
 import platform
 import sys
@@ -59,7 +60,7 @@ _PINNED: dict = {}
 
 
 def requested_mode() -> str:
-    """``PRBENCH_NUMERICS`` (default ``portable``); a clear error for another value."""
+    """``PRBENCH_NUMERICS`` (default ``native``); a clear error for another value."""
     mode = os.environ.get(ENV, "").strip().lower() or DEFAULT_MODE
     if mode not in MODES:
         from .errors import PrbenchError
@@ -91,7 +92,8 @@ def pin(mode: str | None = None) -> dict:
     wins. MKL reads ``MKL_CBWR`` at its first call and ATen its capability at its first kernel, so a
     process that imported torch keeps the mode it has (a call for another one is logged and
     ignored), and one that imported torch before prbench gets the mode it asked for only if no
-    kernel ran yet: :func:`fingerprint` then says so. Returns what is in force: the mode, whether torch was imported first, what it overrode."""
+    kernel ran yet: :func:`fingerprint` then says so. Returns what is in force: the mode, whether
+    torch was imported first, what it overrode."""
     if mode is None or os.environ.get(ENV, "").strip():
         try:
             mode = requested_mode()
@@ -137,9 +139,7 @@ def _probe_parts() -> dict[str, bytes]:
     # inputs from integers, not from randn, so that a change of the random kernels shows in
     # ``randn`` alone and not in every part
     def grid(*shape: int) -> torch.Tensor:
-        n = 1
-        for s in shape:
-            n *= s
+        n = math.prod(shape)
         return (((torch.arange(n, dtype=torch.float64) * 0.6180339887) % 1.0) * 2.0 - 1.0).float().reshape(shape)
 
     x, w, b = grid(1037, 67), grid(35, 67), grid(35)

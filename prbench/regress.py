@@ -272,6 +272,23 @@ def format_outcomes(outcomes: Sequence[Outcome], tolerance: float | Mapping[str,
     return tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
 
 
+def method_cell(runner, exp, dataset: str) -> Cell:
+    """Train (or reuse) ``exp`` and measure its cell on ``dataset``: test-set AR@1% and AR@1, the
+    fit and the untrained network's fit, the loss ratio and the run's numeric platform."""
+    from .store import code_version
+
+    run, metrics = runner.run(exp, [dataset])
+    m = metrics[dataset]
+    fit = runner.evaluate_fit(run, exp)
+    untrained_fit = runner.evaluate_untrained_fit(run, exp)["data_statistics"]
+    objective = runner.evaluate_objective(run, exp)
+    name = f"{exp.method}/{dataset}"
+    return Cell(name, "method", exp.method, dataset, exp.protocol, exp.profile, exp.seed, method_source(exp.method),
+                round(float(m["recall_at_1pct"]), 2), round(float(m["recall_at_1"]), 2), run.run_id, code_version(),
+                round(float(fit["recall_at_1"]), 2), round(float(untrained_fit["recall_at_1"]), 2),
+                round(float(objective["ratio"]), 4), platform_key((run.manifest.get("identity") or {}).get("execution")))
+
+
 def released_dir(explicit: str | os.PathLike | None = None) -> Path | None:
     """The folder of released descriptors: ``explicit``, the checkout's own copy
     (``tests/data/released-descriptors``), ``$PRBENCH_SHARED/data/released-descriptors`` or

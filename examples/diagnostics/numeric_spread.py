@@ -41,7 +41,7 @@ def _child(args: argparse.Namespace) -> None:
     from prbench.commands._common import apply_threads
     from prbench.data.sources import dataset_names, resolve_source
     from prbench.numerics import fingerprint
-    from prbench.regress import DATASET
+    from prbench.regress import DATASET, method_cell
     from prbench.runner import Runner, experiment
     from prbench.store import RunStore
 
@@ -58,17 +58,16 @@ def _child(args: argparse.Namespace) -> None:
             for m in methods:
                 overrides = [] if loss == "card" else [f"loss.name={loss}"]
                 e = experiment(m, "baseline", args.profile, overrides, seed=seed)
-                run_, metrics = runner.run(e, [dataset])
-                fit = runner.evaluate_fit(run_, e)["recall_at_1"]
-                untrained = runner.evaluate_untrained_fit(run_, e)["data_statistics"]["recall_at_1"]
-                obj = runner.evaluate_objective(run_, e)
+                c = method_cell(runner, e, dataset)       # what prbench regress measures
+                obj = runner.evaluate_objective(store.find(c.run_id, e.protocol), e)   # stored: read back
                 row = {"platform": args.name, "env": args.env, "mode": fp["mode"], "aten": fp["aten"],
                        "probe": fp["probe"], "profile": args.profile, "seed": seed, "loss": loss, "method": m,
-                       "recall_at_1pct": f"{metrics[dataset]['recall_at_1pct']:.2f}",
-                       "recall_at_1": f"{metrics[dataset]['recall_at_1']:.2f}", "fit_recall_at_1": f"{fit:.2f}",
-                       "untrained_fit_recall_at_1": f"{untrained:.2f}", "fit_gain": f"{fit - untrained:.2f}",
+                       "recall_at_1pct": f"{c.recall_at_1pct:.2f}", "recall_at_1": f"{c.recall_at_1:.2f}",
+                       "fit_recall_at_1": f"{c.fit_recall_at_1:.2f}",
+                       "untrained_fit_recall_at_1": f"{c.untrained_fit_recall_at_1:.2f}",
+                       "fit_gain": f"{c.fit_recall_at_1 - c.untrained_fit_recall_at_1:.2f}",
                        "objective_trained": f"{obj['trained']:.4f}", "objective_untrained": f"{obj['untrained']:.4f}",
-                       "objective_ratio": f"{obj['ratio']:.4f}", "run_id": run_.run_id}
+                       "objective_ratio": f"{c.objective_ratio:.4f}", "run_id": c.run_id}
                 new = not out.is_file()
                 with out.open("a", newline="") as f:
                     w = csv.DictWriter(f, fieldnames=COLUMNS)

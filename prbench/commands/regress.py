@@ -71,10 +71,9 @@ def run(args: argparse.Namespace) -> int:
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
     from ..numerics import describe, fingerprint
-    from ..regress import (DATASET, Cell, compare, format_outcomes, method_source, platform_key, read_reference,
+    from ..regress import (DATASET, Cell, compare, format_outcomes, method_cell, read_reference,
                            released_cells, released_dir, write_reference)
     from ..runner import Runner, experiment
-    from ..store import code_version
 
     resolve_profile(args.profile, args.device)
     if args.tolerance is not None and args.tolerance < 0:
@@ -100,21 +99,11 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     measured: dict[str, Cell] = {}
-    code = code_version()
     bar = tqdm(exps, desc="regress", unit="cell", disable=args.quiet)
     for e in bar:
         bar.set_postfix_str(e.method)
-        run_, metrics = runner.run(e, [dataset])
-        m = metrics[dataset]
-        fit = runner.evaluate_fit(run_, e)
-        untrained_fit = runner.evaluate_untrained_fit(run_, e)["data_statistics"]
-        objective = runner.evaluate_objective(run_, e)
-        name = f"{e.method}/{dataset}"
-        measured[name] = Cell(name, "method", e.method, dataset, e.protocol, e.profile, e.seed, method_source(e.method),
-                              round(float(m["recall_at_1pct"]), 2), round(float(m["recall_at_1"]), 2),
-                              run_.run_id, code, round(float(fit["recall_at_1"]), 2),
-                              round(float(untrained_fit["recall_at_1"]), 2), round(float(objective["ratio"]), 4),
-                              platform_key((run_.manifest.get("identity") or {}).get("execution")))
+        cell = method_cell(runner, e, dataset)
+        measured[cell.cell] = cell
     skipped: dict[str, str] = {}
     if released is not None:
         measured.update(released_cells(released))
