@@ -101,6 +101,18 @@ class _StderrHandler(logging.StreamHandler):
     def stream(self, value):
         pass
 
+    def emit(self, record):
+        # a message while a progress bar is drawn (the signal handler's warning) gets its own line:
+        # tqdm.write clears the bar, prints, and redraws it below
+        tqdm_std = sys.modules.get("tqdm.std")
+        if tqdm_std is not None and len(getattr(tqdm_std.tqdm, "_instances", ())):
+            try:
+                tqdm_std.tqdm.write(self.format(record), file=sys.stderr)
+            except Exception:  # noqa: BLE001 - as logging.StreamHandler.emit
+                self.handleError(record)
+            return
+        super().emit(record)
+
 
 def setup_logging(verbose: int, quiet: bool):
     """Point the ``prbench`` logger at stderr; returns what to hand to `restore_logging`."""
@@ -151,6 +163,13 @@ def _global_options_after_command(argv: list[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from ._streams import pipe_safe_streams
+
+    with pipe_safe_streams():    # a reader that goes away (`| head`, `| tee` and Ctrl-C) loses output, not work
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = _global_options_after_command(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     # an unknown subcommand: say what the valid ones are and the closest one
@@ -202,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("prbench: interrupted" + (f"; checkpoint {ckpt} saved, run the same command again to continue"
                                         if ckpt else ""), file=sys.stderr)
         return 128 + int(getattr(e, "signum", 2))
-    except BrokenPipeError:  # `prbench list | head`
+    except BrokenPipeError:  # a stream not behind prbench._streams.PipeSafe (`prbench list | head`)
         return 0
     finally:
         restore_logging(saved_logging)

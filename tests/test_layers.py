@@ -12,7 +12,7 @@ ROOT = Path(prbench.__file__).parent
 
 #: docs/code-layout.md, top to bottom: a module may import its own layer and the ones before it
 LAYERS = [
-    ("foundations", {"errors", "atomic", "paths", "progress", "_filelock", "numerics"}),
+    ("foundations", {"errors", "atomic", "paths", "progress", "_filelock", "_streams", "numerics"}),
     ("registries", {"registry", "cards", "plugins", "catalog", "specs"}),
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "losses", "mining", "weights", "tfbundle", "tfimport"}),

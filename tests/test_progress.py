@@ -29,3 +29,29 @@ def test_only_progress_py_reads_the_variable_and_cli_py_sets_it():
     named = {f.relative_to(pkg).as_posix() for f in pkg.rglob("*.py") if "PRBENCH_NO_PROGRESS" in f.read_text()}
     assert named == {"progress.py", "cli.py"}
     assert tuples.progress_enabled is progress_enabled  # the old import path of train/engine.py
+
+
+def test_a_message_while_a_bar_is_drawn_gets_a_line_of_its_own(capsys):
+    """Issue 24: the signal handler's warning was glued onto the progress bar's line. prbench's
+    log handler writes through tqdm while a bar is live: the bar is cleared, the message printed on
+    its own line, the bar redrawn."""
+    import logging
+    import re
+    import sys
+
+    from tqdm import tqdm
+
+    from prbench.cli import restore_logging, setup_logging
+
+    saved = setup_logging(0, False)
+    try:
+        bar = tqdm(total=10, file=sys.stderr, desc="train pn_vlad", mininterval=0)
+        bar.update(3)
+        logging.getLogger("prbench").warning("SIGINT: finishing this step and saving a checkpoint")
+        bar.update(1)
+        bar.close()
+    finally:
+        restore_logging(saved)
+    err = capsys.readouterr().err
+    assert "train pn_vlad" in err
+    assert "SIGINT: finishing this step and saving a checkpoint" in re.split(r"[\r\n]", err), err

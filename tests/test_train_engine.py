@@ -216,6 +216,36 @@ def test_a_signal_saves_a_checkpoint_before_exiting(synthetic_smoke_root, tmp_pa
     assert read_checkpoint(latest_checkpoint(out / "checkpoints")[0])["step"] == state["step"] + 1
 
 
+def test_ctrl_c_through_a_pipe_whose_reader_is_gone_keeps_the_work_and_exits_130(synthetic_smoke_root, tmp_path):
+    """Issue 24: ``prbench train ... 2>&1 | tee log`` and Ctrl-C. The terminal's SIGINT reaches
+    ``tee`` too, so prbench's next write (a progress bar refresh, the signal's own warning) meets a
+    closed pipe. That loses output, never the work: the checkpoint is saved, the run folder kept,
+    the exit status is the signal's (it was 0, with the folder deleted)."""
+    import select
+
+    out = tmp_path / "run"
+    env = _env()
+    env.pop("PRBENCH_NO_PROGRESS")        # the bars on: they write at every step
+    proc = subprocess.Popen(_cli(*_train_args(synthetic_smoke_root, out, "--set", "train.epochs=200")),
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        seen, deadline = b"", time.monotonic() + 180
+        while b"train pn_vlad" not in seen and time.monotonic() < deadline:   # the training's bar
+            assert proc.poll() is None, seen.decode(errors="replace")
+            if select.select([proc.stdout], [], [], 0.2)[0]:
+                seen += os.read(proc.stdout.fileno(), 65536)
+        assert b"train pn_vlad" in seen, seen.decode(errors="replace")
+        proc.stdout.close()                # the reader goes, as tee does
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGINT
+    path, state = latest_checkpoint(out / "checkpoints")
+    assert not state["complete"] and state["step"] >= 1
+
+
 def test_two_process_gloo_ddp_via_torchrun(synthetic_smoke_root, tmp_path):
     torchrun = Path(sys.executable).with_name("torchrun")
     out = tmp_path / "ddp"
