@@ -72,8 +72,9 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         if isinstance(e, OSError):
+            # true of this file only: what the caller wrote before it (a checkpoint) is still there
             raise PrbenchError(f"cannot write {path}: {e.strerror or e}",
-                               hint="check free disk space and permissions; nothing was written") from e
+                               hint=f"check free disk space and permissions; {path.name} was left as it was") from e
         raise
 
 

@@ -363,6 +363,14 @@ class Runner:
                            validation_set=self.validation_set(exp.protocol), device=self.device,
                            seed=exp.seed, resume=resume, progress=self.progress,
                            checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
+        except PrbenchError as e:      # e.g. a full disk: say what the run folder holds now
+            self._discard_unstarted(run)
+            saved = run.checkpoint_steps()
+            if not saved:
+                raise
+            raise PrbenchError(e.message, hint=(f"{e.hint}; " if e.hint else "") +
+                               f"the run keeps its checkpoint of step {saved[0][0]} ({saved[0][1]}): "
+                               "free space and run the same command again to continue from it") from e
         except BaseException:
             self._discard_unstarted(run)
             raise

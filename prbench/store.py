@@ -99,7 +99,9 @@ def environment(device: str | None = None) -> dict:
         if device and device.startswith("cuda") and torch.cuda.is_available():
             env["gpu"] = torch.cuda.get_device_name(0)
     if device:
-        env["device"] = device
+        from .embed import resolve_device
+
+        env["device"] = str(resolve_device(device))     # "auto" says nothing of where it ran
     return env
 
 
@@ -143,6 +145,20 @@ def describe_execution(ex: dict | None) -> str:
     elif ex.get("device") == "cpu":
         where += ", numerics not recorded (older run)"
     return where
+
+
+def describe_run_execution(run) -> str:
+    """What a stored run was made on, in words, for ``prbench runs`` and the tables' captions:
+    :func:`describe_execution` of its identity; a run of given weights trained nothing here (its
+    identity is the weights file), so it says so and where it was evaluated."""
+    ex = (run.manifest.get("identity") or {}).get("execution")
+    if ex:
+        return describe_execution(ex)
+    env = run.manifest.get("environment") or {}
+    where = f"{env.get('device', '?')}, torch {env.get('torch', '?')}"
+    if run.given_weights:
+        return f"weights given, not trained here; evaluated on {where}"
+    return f"{where} (not in its identity: older run)"
 
 
 def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_hash: str, seed: int,

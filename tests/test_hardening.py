@@ -133,3 +133,49 @@ def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic
     assert main(args) == 0
     check_complete_or_absent(tmp_path)
     assert (run / "metrics" / "synth-oxford.json").is_file()
+
+
+def test_a_full_disk_after_a_checkpoint_says_the_run_keeps_it(synthetic_smoke_root, tmp_path, monkeypatch, capsys):
+    """Issue 24: the disk fills up when the run already holds a checkpoint. The message says what
+    is on disk (the checkpoint kept, the command that continues from it), not "nothing was
+    written"; the run is listed as interrupted and the same command finishes it."""
+    import prbench.atomic
+
+    real_fsync = os.fsync
+    written = []
+
+    def fsync(fd):
+        target = os.readlink(f"/proc/self/fd/{fd}")
+        if "/checkpoints/" in target:
+            if written:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            written.append(target)
+        return real_fsync(fd)
+
+    if not Path("/proc/self/fd").is_dir():
+        pytest.skip("needs /proc/self/fd to tell which file is written")
+    monkeypatch.setattr(prbench.atomic.os, "fsync", fsync)
+    args = ["run", "--methods", METHOD, "--datasets", "oxford", "--synthetic", "--data-root",
+            str(synthetic_smoke_root), "--profile", "smoke", "--results", str(tmp_path), "--threads", "1"]
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc == 2 and "No space left on device" in err and "Traceback" not in err
+    assert "nothing was written" not in err
+    (run,) = _run_dirs(tmp_path)
+    (ckpt,) = (run / "checkpoints").glob("step-*.ckpt")
+    assert f"the run keeps its checkpoint of step {int(ckpt.stem.split('-')[1])} ({ckpt})" in err
+    assert "run the same command again to continue" in err
+    assert main(["runs", "--results", str(tmp_path)]) == 0
+    assert "interrupted" in capsys.readouterr().out
+    # --show and --prune say the same of it as the list (they said "training", steps "–")
+    assert main(["runs", "--results", str(tmp_path), "--show", run.name]) == 0
+    shown = capsys.readouterr().out
+    assert "interrupted" in shown and "training" not in shown.split("steps")[0]
+    assert f"{int(ckpt.stem.split('-')[1])} (checkpoint {ckpt.name})" in shown
+    assert "continue it with\n  prbench train --method " + METHOD in shown
+    assert main(["runs", "--results", str(tmp_path), "--prune"]) == 0
+    assert f"would remove {run.name} ({METHOD} baseline, interrupted" in capsys.readouterr().out
+    monkeypatch.setattr(prbench.atomic.os, "fsync", real_fsync)
+    assert main(args) == 0
+    check_complete_or_absent(tmp_path)
+    assert json.loads((run / "run.json").read_text())["status"] == "trained"

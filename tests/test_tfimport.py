@@ -335,6 +335,8 @@ def test_a_trained_run_exports_weights_that_rebuild_its_network(synthetic_smoke_
     assert given.metrics("synth-oxford")["recall_at_n"] == trained.metrics("synth-oxford")["recall_at_n"]
     rc, text, _ = _cli(["runs", "--results", str(results)], capsys)
     assert f"given: prbench run {trained.run_id}" in text and "trained here" in text
+    # issue 24: what a weights run was made on is said as such, not as an older run's missing record
+    assert "older run" not in text and "weights given, not trained here; evaluated on cpu, torch" in text
 
 
 @needs_graphs

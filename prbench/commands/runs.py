@@ -42,17 +42,35 @@ def _size(n: int) -> str:
 
 def _made_on(r) -> str:
     """What the run identity records of how it computed: ``cpu x1 thread, torch 2.13.0, numerics
-    portable (ATen AVX2, kernel probe ...)`` (prbench.store.describe_execution)."""
-    from ..store import describe_execution
+    portable (ATen AVX2, kernel probe ...)`` (prbench.store.describe_run_execution)."""
+    from ..store import describe_run_execution
 
-    ex = (r.manifest.get("identity") or {}).get("execution")
-    if not ex:
-        env = r.manifest.get("environment") or {}
-        return f"{env.get('device', '?')}, torch {env.get('torch', '?')} (not in its identity: older run)"
-    return describe_execution(ex)
+    return describe_run_execution(r)
 
 
-def _show(r) -> int:
+def live_status(store, r) -> str:
+    """A run's status as ``runs``, ``runs --show`` and ``--prune`` all say it: the manifest's for a
+    finished run; for an unfinished one what is happening to it now (``training now`` while a
+    process holds its lock, ``queued`` while a Slurm job will train it, else ``interrupted``)."""
+    from .._jobs import job_active, read_job
+    from ..errors import PrbenchError
+
+    status = r.status
+    if r.manifest.get("set_aside"):
+        return status + " (set aside by --retrain)"
+    if r.ready:
+        return status
+    job = read_job(r.path)
+    where = f" (job {job['job_id']}, {job.get('cluster')})" if job else ""
+    try:
+        with store.lock(r, wait=False):
+            pass
+    except PrbenchError:
+        return "training now" + where
+    return ("queued" + where) if job_active(r.path) else "interrupted"
+
+
+def _show(store, r, results: str | None) -> int:
     """``runs --show``: the manifest's facts, the per-epoch history, the metrics, the curves figure."""
     import json
 
@@ -61,14 +79,19 @@ def _show(r) -> int:
     from ..numerics import describe
 
     m = r.manifest
+    status = live_status(store, r)
+    steps = m.get("steps")
+    saved = r.checkpoint_steps() if not r.ready else []
+    if saved and (steps is None or saved[0][0] > steps):   # an unfinished run: its newest checkpoint
+        steps = f"{saved[0][0]} (checkpoint {saved[0][1].name})"
     ident = m.get("identity") or {}
     facts = [("run", f"{r.run_id} ({r.path})"), ("method", r.method), ("protocol", r.protocol),
-             ("profile", m.get("profile")), ("seed", m.get("seed")), ("status", r.status),
+             ("profile", m.get("profile")), ("seed", m.get("seed")), ("status", status),
              ("made on", _made_on(r)),
              ("numerics", describe((m.get("environment") or {}).get("numerics"))),
              ("code", ident.get("code_version")),
              ("overrides", " ".join(m.get("overrides") or []) or "–"), ("data", m.get("data")),
-             ("steps", m.get("steps")), ("train seconds", m.get("train_seconds"))]
+             ("steps", steps), ("train seconds", m.get("train_seconds"))]
     if r.given_weights:
         facts.append(("weights", (m.get("weights") or {}).get("describe")))
     elif m.get("loss"):   # what was trained: the checked loss (prbench.specs), not the card's section
@@ -97,6 +120,8 @@ def _show(r) -> int:
                                f"{r.method}, {r.protocol}/{m.get('profile')}, seed {m.get('seed')}")
         if out.is_file():
             print(f"\ntraining curves: {out}")
+    if status == "interrupted":
+        print(f"\ncontinue it with\n  {resume_command(r, results)}")
     return 0
 
 
@@ -122,9 +147,8 @@ def resume_command(r, results: str | None) -> str:
 def run(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
-    from .._jobs import job_active, read_job
     from ..catalog import METHODS
-    from ..errors import PrbenchError, UnknownNameError
+    from ..errors import UnknownNameError
     from ..paths import default_results_dir
     from ..store import RunStore, code_version
 
@@ -140,17 +164,10 @@ def run(args: argparse.Namespace) -> int:
     if args.show:
         if args.show not in by_id:
             raise UnknownNameError("run id", args.show, by_id, hint="prbench runs lists the stored runs")
-        return _show(by_id[args.show])
+        return _show(store, by_id[args.show], args.results)
 
     def stale(r) -> bool:
         return r.manifest.get("identity", {}).get("code_version") not in (None, current)
-
-    def in_use(r) -> bool:
-        try:
-            with store.lock(r, wait=False):
-                return False
-        except PrbenchError:
-            return True
 
     rows, stopped = [], []
     for r in runs:
@@ -168,19 +185,9 @@ def run(args: argparse.Namespace) -> int:
             if prior:
                 origin += f" (from {prior.get('run_id')}'s step {prior.get('step')})"
         seed = r.manifest.get("seed", "?")
-        status = r.status
-        if r.manifest.get("set_aside"):
-            status += " (set aside by --retrain)"
-        elif not r.ready:
-            job = read_job(r.path)
-            where = f" (job {job['job_id']}, {job.get('cluster')})" if job else ""
-            if in_use(r):
-                status = "training now" + where
-            elif job_active(r.path):
-                status = "queued" + where       # submitted by --launcher slurm, not started yet
-            else:
-                status = "interrupted"
-                stopped.append(r)
+        status = live_status(store, r)
+        if status == "interrupted":
+            stopped.append(r)
         rows.append([r.run_id, r.method, r.protocol, r.manifest.get("profile", "?"), "–" if seed is None else seed,
                      status + (" (stale)" if stale(r) else ""), origin, _made_on(r), ", ".join(metrics) or "–",
                      _size(r.size_bytes())])
@@ -202,20 +209,15 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if stale(r):
                 doomed.append(r)
-            elif not r.ready and not job_active(r.path):   # nor one a queued job will train
-                try:  # an unfinished run that another process is training is not removed
-                    with store.lock(r, wait=False):
-                        pass
-                    doomed.append(r)
-                except PrbenchError:
-                    pass
+            elif live_status(store, r) == "interrupted":   # not one in training now or queued
+                doomed.append(r)
     if not doomed:
         if args.prune:
             print("nothing to prune")
         return 0
     verb = "removing" if args.yes else "would remove"
     for r in doomed:
-        print(f"{verb} {r.run_id} ({r.method} {r.protocol}, {r.status}{', stale' if stale(r) else ''}, "
+        print(f"{verb} {r.run_id} ({r.method} {r.protocol}, {live_status(store, r)}{', stale' if stale(r) else ''}, "
               f"{_size(r.size_bytes())})")
         if args.yes:
             store.remove(r)
