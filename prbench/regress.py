@@ -150,7 +150,9 @@ def read_reference(path: str | os.PathLike) -> dict[str, Cell]:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise PrbenchError(f"no regression reference at {path}",
-                           hint="record one with prbench regress --update (it measures every cell)") from None
+                           hint="pass --reference with the committed one (results/reference/regress.csv of a "
+                                "prbench checkout); only for a new reference, prbench regress --update records "
+                                "what this code measures now as the expected numbers") from None
     reader = csv.DictReader(io.StringIO(text))
     missing = [c for c in ("cell", "recall_at_1pct", "recall_at_1") if c not in (reader.fieldnames or [])]
     if missing:

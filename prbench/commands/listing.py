@@ -21,7 +21,7 @@ KINDS = ["methods", "losses", "datasets", "tables", "blocks", "miners", "profile
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("kind", help=f"one of: {', '.join(KINDS)}")
+    p.add_argument("kind", nargs="?", default=None, help=f"one of: {', '.join(KINDS)} (none: the kinds, with counts)")
     p.add_argument("patterns", nargs="*", metavar="PATTERN", help="glob filters on names, e.g. 'pn_vlad*'")
 
 
@@ -87,7 +87,19 @@ def _rows_code(entries):
     return ["name", "aliases", "summary", "from"], rows
 
 
+def _kinds() -> int:
+    """``prbench list`` alone: what there is to list, and how many of each."""
+    from ..catalog import get_registry, profile_list
+
+    rows = [[k, len(profile_list()) if k == "profiles" else len(get_registry(k).names())] for k in KINDS]
+    print(tabulate(rows, headers=["kind", "names"]))
+    print("\nprbench list KIND [PATTERN ...] lists one kind, e.g. prbench list methods 'pn_vlad*'")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.kind is None:
+        return _kinds()
     kind = _kind(args.kind)
     if kind == "profiles":
         from ..catalog import profile_list, profiles_file

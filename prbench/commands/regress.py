@@ -6,6 +6,7 @@ import argparse
 import logging
 import os
 import time
+from pathlib import Path
 
 from ._common import (add_data_arguments, add_overrides_argument, add_profile_argument, apply_threads, open_store,
                       resolve_data, resolve_profile)
@@ -48,7 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          help="regress, smoke, cpu or paper (default regress: long enough that training moves every "
                               "method)")
     p.add_argument("--reference", default=None, metavar="CSV",
-                   help="the reference (default: <results>/reference/<profile>.csv)")
+                   help="the reference (default: <results>/reference/<profile>.csv when the store has one, "
+                        "else the checkout's results/reference/<profile>.csv)")
     p.add_argument("--tolerance", type=float, default=None, metavar="POINTS",
                    help=f"AR points any metric of a cell may drop (default {DEFAULT_TOLERANCES['recall_at_1']:g} "
                         f"for the test set, {DEFAULT_TOLERANCES['fit_recall_at_1']:g} for the fit: the spread "
@@ -62,9 +64,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_data_arguments(p)
 
 
-def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _reference_path(args: argparse.Namespace, store) -> Path:
+    """``--reference``, else ``<results>/reference/<profile>.csv`` of the store when it holds one
+    (or ``--update`` writes it there), else the committed reference of the default results folder
+    (the checkout's ``results/reference/``): ``--results DIR`` alone is a scratch store checked
+    against the project's reference."""
+    from ..paths import default_results_dir
 
+    if args.reference:
+        return Path(args.reference)
+    own = store.results_dir / "reference" / f"{args.profile}.csv"
+    if own.is_file() or args.update:
+        return own
+    committed = default_results_dir() / "reference" / f"{args.profile}.csv"
+    return committed if committed.is_file() else own
+
+
+def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..catalog import METHODS
@@ -84,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     methods = METHODS.resolve_list(args.methods) if args.methods else METHODS.names()
     exps = [experiment(m, "baseline", args.profile, args.overrides, seed=0) for m in methods]
     store = open_store(args)
-    ref_path = Path(args.reference) if args.reference else store.results_dir / "reference" / f"{args.profile}.csv"
+    ref_path = _reference_path(args, store)
     reference = read_reference(ref_path) if (ref_path.is_file() or not args.update) else {}
     released = released_dir(args.released)
     # one thread unless told: a different intra-op split changes the float reductions and so the

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-from ..errors import CardError, UnknownNameError
+from ..errors import CardError, PrbenchError, UnknownNameError
 from .synthetic.knobs import SIZES
 
 log = logging.getLogger("prbench.data")
@@ -47,7 +47,14 @@ def resolve_source(data_root: str | os.PathLike | Source | None = None, *, synth
         if data_root is not None and str(data_root) != "":
             from .synthetic import tree_info
 
-            root = find_data_root(data_root)
+            try:
+                root = find_data_root(data_root)
+            except PrbenchError as e:   # its hint is for the real benchmark ("or pass --synthetic")
+                raise PrbenchError(f"{e.message} (with --synthetic, --data-root names a tree written by "
+                                   "prbench synth)",
+                                   hint=f"write one there with prbench synth --out {data_root} --size smoke "
+                                        "(or cpu, full), or drop --data-root to use the synthetic tree prbench "
+                                        "generates on first use") from None
             info = tree_info(root) or {}       # a tree written by prbench synth says its size and seed
             return Source(root, True, info.get("size"), info.get("seed"))
         if size not in SIZES:

@@ -297,10 +297,8 @@ def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **kn
     if info and info.get("generator_version") == GENERATOR_VERSION and info.get("size") == size \
             and info.get("seed") == seed and info.get("knobs") == full:
         return root
-    if root.exists():
+    if root.exists():   # (a new tree: generate() says what it generates, once)
         log.info("the synthetic tree in %s is stale or incomplete; regenerating it", root)
-    else:
-        log.info("generating the synthetic benchmark (size %s, seed %d) on first use into %s", size, seed, root)
     try:
         return generate(root.parent, size, seed, progress=progress, overwrite=root.exists(), **knobs)
     except PrbenchError:
