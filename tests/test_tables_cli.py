@@ -83,3 +83,27 @@ def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_
     assert {n: (tmp_path / f"{n}.md").read_text() for n in [*TABLES, "learning"]} == before
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
     assert not [p for p in Path(tmp_path).rglob("*.tmp")]
+
+
+def test_smoke_tables_from_a_checkout_leave_the_committed_tables_alone(synthetic_smoke_root, tmp_path, monkeypatch,
+                                                                      capsys):
+    """Issue 24: the README's smoke tables command, run from a checkout, overwrote the committed
+    results/baseline.md, learning.md and figures. A profile other than the committed tables'
+    writes into results/<profile>/ of the default folder; --results or PRBENCH_RESULTS is used
+    as given."""
+    import prbench.paths
+    from prbench.commands.tables import COMMITTED_PROFILE
+
+    monkeypatch.delenv("PRBENCH_RESULTS", raising=False)
+    checkout_results = tmp_path / "checkout" / "results"
+    monkeypatch.setattr(prbench.paths, "default_results_dir", lambda: checkout_results)
+    args = ["tables", "--tables", "baseline", "--synthetic", "--data-root", str(synthetic_smoke_root),
+            "--profile", "smoke", "--stored-only"]
+    assert COMMITTED_PROFILE == "cpu"
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert (checkout_results / "smoke" / "baseline.md").is_file() and (checkout_results / "smoke" / "learning.md").is_file()
+    assert not (checkout_results / "baseline.md").exists() and not (checkout_results / "learning.md").exists()
+    assert f"wrote {checkout_results / 'smoke' / 'baseline.md'}" in out
+    assert main([*args, "--results", str(tmp_path / "mine")]) == 0
+    assert (tmp_path / "mine" / "baseline.md").is_file()

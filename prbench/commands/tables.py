@@ -48,6 +48,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_launcher_arguments(p)
 
 
+#: the profile of the tables committed in the checkout's results/ (results/README.md)
+COMMITTED_PROFILE = "cpu"
+
+
+def tables_folder(store, profile: str, *, explicit: bool) -> Path:
+    """Where the tables go: the results folder itself when it was named (``--results``,
+    ``PRBENCH_RESULTS``) or for the profile of the committed tables; else ``<results>/<profile>/``,
+    so that a smoke run from a checkout never overwrites the committed tables and figures."""
+    import os
+
+    out = store.results_dir
+    if explicit or os.environ.get("PRBENCH_RESULTS") or profile == COMMITTED_PROFILE:
+        return out
+    log.info("profile %s: the tables go to %s/ (%s holds the committed tables, profile %s; "
+             "--results DIR to choose)", profile, out / profile, out, COMMITTED_PROFILE)
+    return out / profile
+
+
 def run(args: argparse.Namespace) -> int:
     from ..catalog import TABLES
     from ..data.sources import dataset_names
@@ -136,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         for d in datasets:
             metrics.setdefault((e, d), metrics.get((plan.experiment, d)))
 
-    out = store.results_dir
+    out = tables_folder(store, profile, explicit=bool(args.results))
     data_desc = (f"synthetic stand-in ({source.size or 'custom'} size), not the real benchmark"
                  if source.synthetic else f"real benchmark at {source.root}")
     if args.overrides:
