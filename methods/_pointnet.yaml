@@ -10,3 +10,17 @@ model:
     feature_transform: true
     tnet_conv_widths: [64, 128, 1024]
     tnet_fc_widths: [512, 256]
+profiles:
+  # the smoke-sized profiles shrink the T-Nets with the rest. At the paper's widths they were 85 %
+  # of a smoke step's multiply-adds (conv 64-128-1024 per point against the main convs' 25 k) and
+  # made 62 MB PN_VLAD and 72 MB PCAN smoke checkpoints (the feature transform's 256 -> 4096 layer
+  # and its Adam moments). Measured at the regress profile (loss ratio of the working loss, seed
+  # 0, native): conv 16-32-64 / FC 32-16 trains too little for the check (PCAN 0.85, PN_VLAD
+  # 0.54, against 0.49 and 0.18 at the paper's widths); 32-64-256 / 128-64 keeps it (0.56, 0.57)
+  # at a third of the step. cpu keeps the paper's widths: its committed runs were made with them
+  smoke:
+    model:
+      backbone: {tnet_conv_widths: [32, 64, 256], tnet_fc_widths: [128, 64]}
+  regress:
+    model:
+      backbone: {tnet_conv_widths: [32, 64, 256], tnet_fc_widths: [128, 64]}

@@ -257,13 +257,13 @@ def made_on(store, runs: Iterable[tuple[str, str]]) -> str:
     their identities with its count): the numeric platform a table's numbers were made on."""
     from collections import Counter
 
-    from .store import describe_execution
+    from .store import describe_run_execution
 
     seen: Counter = Counter()
     for rid, protocol in runs:
         run = store.find(rid, protocol)
         if run is not None:
-            seen[describe_execution((run.manifest.get("identity") or {}).get("execution"))] += 1
+            seen[describe_run_execution(run)] += 1
     if not seen:
         return ""
     if len(seen) == 1:
@@ -409,14 +409,29 @@ def render_learning(rows: Sequence[dict], caption: str) -> str:
 def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: str) -> None:
     """Training loss (mean of each block of steps) and validation loss (epoch ends) of each run,
     one panel per run (seaborn)."""
+    from .atomic import atomic_save
+
+    g = training_curves_grid(histories, title)
+    if g is None:
+        return
+    import matplotlib.pyplot as plt
+
+    atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=110, bbox_inches="tight"))
+    plt.close(g.figure)
+
+
+def training_curves_grid(histories: Sequence[tuple[str, dict]], title: str):
+    """The seaborn grid behind :func:`training_curves_figure` (None without any loss recorded):
+    at most four panels a row and no more columns than runs, every point marked (a series of one
+    point, a 36-step smoke run's curve, is a marker, not an invisible line) and the title wrapped
+    to the grid's width (a long title had widened a one-panel figure to 70 % white space)."""
+    import textwrap
+
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import pandas as pd
     import seaborn as sns
-
-    from .atomic import atomic_save
 
     rows = []
     for label, h in histories:
@@ -432,16 +447,20 @@ def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: s
         rows += [{"run": label, "step": v["step"], "loss": v["loss"], "series": "validation"}
                  for v in h.get("validation", []) if v.get("loss") is not None]
     if not rows:
-        return
+        return None
     df = pd.DataFrame(rows)
+    runs = df["run"].nunique()
     sns.set_theme(style="whitegrid", context="paper")
-    g = sns.relplot(data=df, x="step", y="loss", hue="series", col="run", col_wrap=4, kind="line",
-                    height=2.2, aspect=1.3, facet_kws={"sharey": False, "sharex": False}, markers=True)
+    g = sns.relplot(data=df, x="step", y="loss", hue="series", col="run", col_wrap=min(4, runs), kind="line",
+                    height=2.2 if runs > 1 else 3.0, aspect=1.3 if runs > 1 else 1.6,
+                    facet_kws={"sharey": False, "sharex": False}, marker="o", markersize=4)
     g.set_axis_labels("optimiser step", "loss")
     g.set_titles("{col_name}", size=7)
-    g.figure.suptitle(title, y=1.02, fontsize=9)
-    atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=110, bbox_inches="tight"))
-    plt.close(g.figure)
+    chars = max(30, int(g.figure.get_figwidth() * 14))     # about 14 characters an inch at 9 pt
+    g.figure.suptitle("\n".join(textwrap.wrap(title, chars)), y=1.01, va="bottom", fontsize=9)
+    for ax in g.axes.flat:
+        ax.margins(x=0.05, y=0.08)      # a point at a panel's edge stays visible
+    return g
 
 
 # -- the summary that prbench run prints ---------------------------------------------------------

@@ -53,3 +53,35 @@ def test_render_bold_best_missing_cells_and_csv():
     assert soe_ox["run_ids"] == "a;b"
     missing = next(r for r in rows if r["variant"] == "SOE" and r["dataset"] == "business")
     assert missing["measured"] is None and "no stored run" in missing["missing"]
+
+
+def test_the_training_curves_show_every_point_in_a_figure_the_size_of_its_panels(tmp_path):
+    """Issue 24, item 9: a 36-step smoke run has one point per series; it is drawn (a marker), and
+    one run's figure is not a long strip of white around a small panel (1361x253 px before, its
+    unwrapped title setting the width)."""
+    from PIL import Image
+
+    from prbench.tables import training_curves_figure, training_curves_grid
+
+    history = {"curve": [{"step": 32, "loss": 0.51}], "validation": [{"step": 36, "loss": 0.42}]}
+    title = ("pn_vlad, baseline/smoke, seed 0, the synthetic stand-in (smoke size), not the real benchmark; "
+             "a caption as long as the tables' captions are")
+    g = training_curves_grid([("pn_vlad [abc123]", history)], title)
+    drawn = [line for ax in g.axes.flat for line in ax.lines if len(line.get_xdata())]
+    assert len(drawn) == 2 and all(line.get_marker() == "o" for line in drawn)
+    out = tmp_path / "curves.png"
+    training_curves_figure([("pn_vlad [abc123]", history)], out, title)
+    w, h = Image.open(out).size
+    assert w / h < 2.2, (w, h)
+
+
+def test_the_smoke_profile_shrinks_the_t_nets_with_the_rest():
+    """Issue 24, item 9: smoke checkpoints were 62 MB (PN_VLAD) and 72 MB (PCAN), the T-Nets at
+    the paper's widths; the cpu profile keeps them (its committed runs)."""
+    from prbench.cards import load_card
+    from prbench.models import count_parameters
+
+    for m in ("pn_vlad", "pn_vlad_s", "pcan"):
+        assert count_parameters(m, profile="smoke") < 1_000_000, m   # 2.7 M (PCAN 3.1 M) before
+        backbone = load_card("methods", m, profile="cpu").data["model"]["backbone"]
+        assert backbone["tnet_conv_widths"] == [64, 128, 1024] and backbone["tnet_fc_widths"] == [512, 256]

@@ -67,18 +67,20 @@ def fixed_tuple_loss(model, card, ts, root, n=160):
 
 
 def test_smoke_training_reduces_the_loss(street_world_tree, tmp_path):
-    # 12 epochs of the smoke recipe (144 steps): the fixed tuples' loss falls by more than 30 % on
-    # every numeric platform. This test also asserted that the street world's test-region recall
+    # 24 epochs of the smoke recipe (288 steps): the fixed tuples' loss falls by more than 30 % on
+    # every numeric platform simulated (native, ATen default, portable). At 12 epochs it did with
+    # the T-Nets at the paper's widths; with the smoke profile's smaller T-Nets (issue 24) 12 epochs
+    # took it from 0.990 to 0.872 in the portable mode and to 0.724 under ATen default. This test also asserted that the street world's test-region recall
     # rises (71.9 -> 74.5 where it was written); on another numeric platform the same run ends at
     # 64.1 (issue 23): so short a run does not move unseen places' recall by more than what the
     # kernels do, so the assertion measured the platform. Training that shows in recall is the
     # regression check's (fit and loss ratio on every platform, tests/test_regress.py) and the cpu
     # profile's (results/learning.md).
     root, ts, es = street_world_tree
-    card = load_card("methods", METHOD, profile="smoke", overrides=["train.epochs=12"])
+    card = load_card("methods", METHOD, profile="smoke", overrides=["train.epochs=24"])
     untrained = initial_model(card, 0)  # the engine's initial network for seed 0
     result = train(card, ts, root, tmp_path, progress=False)
-    assert result.complete and result.steps == 144
+    assert result.complete and result.steps == 288
     before, after = fixed_tuple_loss(untrained, card, ts, root), fixed_tuple_loss(result.model, card, ts, root)
     assert after < 0.7 * before, (before, after)
 
