@@ -1,7 +1,7 @@
 """A plugin module for the regression and launcher tests (loaded with ``--plugin
 broken_methods``): a deliberately broken loss, the lazy quadruplet with its sign swapped, so that
-training pushes positives away and pulls negatives in; one whose gradients are zero (a training that
-does not train); and one that interrupts its own process."""
+training pushes positives away and pulls negatives in; one that is a constant to the network (a
+training that does not train); and one that interrupts its own process."""
 
 from prbench.losses import LazyQuadrupletLoss
 from prbench.catalog import LOSSES
@@ -33,13 +33,15 @@ class InterruptingLazyQuadruplet(LazyQuadrupletLoss):
         return super().per_tuple(q, pos, neg, other)
 
 
-@LOSSES.register("zero_lazy_quadruplet")
-class ZeroLazyQuadruplet(LazyQuadrupletLoss):
-    """The lazy quadruplet loss times zero: every gradient is zero, so training takes no step
-    (only the batch norms' running statistics follow the data). ``prbench regress`` must see that
-    this network did not train, on every numeric platform."""
+@LOSSES.register("constant_lazy_quadruplet")
+class ConstantLazyQuadruplet(LazyQuadrupletLoss):
+    """The lazy quadruplet loss of descriptors detached from the network (a ``.detach()`` too
+    many): a constant to the optimiser, so no gradient reaches a weight and training takes no
+    step (only the batch norms' running statistics follow the data). ``prbench regress`` must see
+    that this network did not train, on every numeric platform. The backward pass ends at the loss,
+    so this training costs the forward passes only."""
 
-    name = "zero_lazy_quadruplet"
+    name = "constant_lazy_quadruplet"
 
     def per_tuple(self, q, pos, neg, other):
-        return super().per_tuple(q, pos, neg, other) * 0.0
+        return super().per_tuple(q.detach(), pos.detach(), neg.detach(), other.detach()).requires_grad_()

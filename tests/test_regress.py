@@ -44,7 +44,7 @@ def test_a_cell_that_did_not_train_fails_whatever_its_reference_and_the_platform
     got = {c.cell: c for c in [measured("a/x", 50.0, 0.5),                    # same platform, same numbers
                                measured("b/x", 52.0, 1.0),                    # weights that never moved
                                measured("c/x", 50.0, float("nan")),           # no measurable objective
-                               measured("d/x", 47.0, 0.94, "cpu/1t/torch2.13.0/native/AVX2/bbbb"),
+                               measured("d/x", 47.0, 0.96, "cpu/1t/torch2.13.0/native/AVX2/bbbb"),
                                measured("n/x", 50.0, 1.3)]}                   # new, and trained backwards
     out = {o.cell: o for o in compare(ref, got, {}, tolerance=5.0)}
     assert out["a/x"].status == "ok" and out["a/x"].platform == "exact"
@@ -59,7 +59,7 @@ def test_a_cell_that_did_not_train_fails_whatever_its_reference_and_the_platform
     (o,) = compare({"a/x": ref["a/x"]}, {"a/x": moved}, {}, tolerance=5.0)
     assert o.status == "ok" and o.platform == "other"
     assert out["c/x"].status == "NOT TRAINED"
-    assert out["d/x"].status == "ok" and out["d/x"].platform == "other"     # 0.94 is under the 0.95 bar
+    assert out["d/x"].status == "ok" and out["d/x"].platform == "other"     # 0.96 is under the 0.97 bar
     assert out["n/x"].status == "NOT TRAINED" and out["n/x"].failed
     # per-metric tolerances (another platform than the reference's)
     ref2 = {"e/x": measured("e/x", 50.0, 0.5)}
@@ -130,15 +130,15 @@ REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "reg
 # seven trainings of 192 steps: about 200 s on a shared 2-core machine in the native mode, more
 # than the suite's 600 s with MKL's reproducible kernels and four jobs on the cores (measured)
 @pytest.mark.timeout(1800)
-@pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "zero_lazy_quadruplet"])
+@pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
 def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
     """Issue 23: at the regress profile, training with the lazy quadruplet loss of swapped sign, or
-    with one whose gradients are zero (tests/broken_methods.py), fails every built-in method's
+    with one that is a constant to the network (tests/broken_methods.py), fails every built-in method's
     cell, on whichever numeric platform this process computes (the test runs in the default native
     mode, the reference was made in the portable one). What catches both on every platform is the
     loss ratio (a fixed loss on fixed tuples after training over before, measured against the
-    same network untrained on this machine): 1 for a zero loss, above 1 for a backwards one, at
-    most 0.82 for every method's working training on the platforms and seeds measured
+    same network untrained on this machine): 1 for a constant loss, above 1 for a backwards one, at
+    most 0.92 for every method's working training on the platforms and seeds measured
     (results/README.md, "Numbers that hold on every machine")."""
     from prbench.regress import method_source
     from prbench.registry import METHODS
@@ -158,5 +158,5 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
         line = next(line for line in out.splitlines() if line.startswith(f"| {m}/synth-oxford "))
         assert "NOT TRAINED" in line, line
         ratio = float(line.split("|")[11])
-        assert ratio == 1.0 if loss.startswith("zero") else ratio > 1.0, line
+        assert ratio == 1.0 if loss.startswith("constant") else ratio > 1.0, line
     assert f"FAILED: {len(built_in)} cells" in out

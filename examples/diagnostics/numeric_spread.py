@@ -10,7 +10,7 @@ the gain, with the platform's fingerprint. The platforms are simulated on one ma
         --platform portable: \\
         --platform native: \\
         --platform aten-default:PRBENCH_NUMERICS=native,ATEN_CPU_CAPABILITY=default \\
-        --seeds 0,1,2 --losses lazy_quadruplet,sign_swapped_lazy_quadruplet,zero_lazy_quadruplet
+        --seeds 0,1,2 --losses lazy_quadruplet,sign_swapped_lazy_quadruplet,constant_lazy_quadruplet
 
 ``--platform NAME:VAR=VALUE,...`` names a platform and the environment that makes it (nothing
 after the colon: the default environment; a name that starts with ``portable`` adds
@@ -56,7 +56,7 @@ def _child(args: argparse.Namespace) -> None:
     for seed in [int(s) for s in args.seeds.split(",")]:
         for loss in args.losses.split(","):
             for m in methods:
-                overrides = [] if loss == "card" else [f"loss.name={loss}"]
+                overrides = ([] if loss == "card" else [f"loss.name={loss}"]) + list(args.set)
                 e = experiment(m, "baseline", args.profile, overrides, seed=seed)
                 c = method_cell(runner, e, dataset)       # what prbench regress measures
                 obj = runner.evaluate_objective(store.find(c.run_id, e.protocol), e)   # stored: read back
@@ -77,6 +77,51 @@ def _child(args: argparse.Namespace) -> None:
                 print(json.dumps(row), flush=True)
 
 
+def summarize(path: str) -> None:
+    """The Markdown tables of results/README.md ("Numbers that hold on every machine") from a
+    spread CSV: each method's working cells by platform and seed (AR@1 / fit AR@1 / loss ratio),
+    the broken losses' cells, and what the check's thresholds follow from (the largest difference
+    of a metric between two cells of one method, the loss ratios of working and broken trainings)."""
+    from tabulate import tabulate
+
+    rows = list(csv.DictReader(open(path, newline="")))
+    working = [r for r in rows if r["loss"] == "card"]
+    columns = sorted({(r["platform"], int(r["seed"])) for r in working}, key=lambda c: (c[1], c[0]))
+    methods = sorted({r["method"] for r in rows})
+    cell = {(r["platform"], int(r["seed"]), r["loss"], r["method"]): r for r in rows}
+    table, spread = [], {}
+    for m in methods:
+        line = [m]
+        got = [cell[(p, s, "card", m)] for p, s in columns if (p, s, "card", m) in cell]
+        for p, s in columns:
+            r = cell.get((p, s, "card", m))
+            line.append("–" if r is None else f"{r['recall_at_1']} / {r['fit_recall_at_1']} / {float(r['objective_ratio']):.2f}")
+        d = {k: max(float(r[k]) for r in got) - min(float(r[k]) for r in got) for k in ("recall_at_1", "fit_recall_at_1")}
+        spread[m] = d
+        line.append(f"{d['recall_at_1']:.2f} / {d['fit_recall_at_1']:.2f}")
+        table.append(line)
+    print("working loss, AR@1 / fit AR@1 / loss ratio:\n")
+    print(tabulate(table, headers=["method", *(f"{p} s{s}" for p, s in columns), "spread AR@1 / fit"], tablefmt="github"))
+    broken = sorted({(r["platform"], r["loss"]) for r in rows if r["loss"] != "card"}, key=lambda c: (c[1], c[0]))
+    if broken:
+        print("\nbroken losses (seed 0), loss ratio / fit AR@1:\n")
+        print(tabulate([[m, *(("–" if (p, 0, l, m) not in cell else
+                                f"{float(cell[(p, 0, l, m)]['objective_ratio']):.2f} / {cell[(p, 0, l, m)]['fit_recall_at_1']}")
+                               for p, l in broken)] for m in methods],
+                       headers=["method", *(f"{l.split('_')[0]} {p}" for p, l in broken)], tablefmt="github"))
+    ratios = [float(r["objective_ratio"]) for r in working]
+    sign = [float(r["objective_ratio"]) for r in rows if r["loss"].startswith("sign_swapped")]
+    const = [float(r["objective_ratio"]) for r in rows if r["loss"].startswith("constant")]
+    top = {k: max(spread.items(), key=lambda kv: kv[1][k]) for k in ("recall_at_1", "fit_recall_at_1")}
+    print(f"\n{len(working)} working cells over {len(columns)} platform-seed pairs; largest difference "
+          f"AR@1 {top['recall_at_1'][1]['recall_at_1']:.2f} ({top['recall_at_1'][0]}), "
+          f"fit {top['fit_recall_at_1'][1]['fit_recall_at_1']:.2f} ({top['fit_recall_at_1'][0]}); "
+          f"1.5x: {1.5 * top['recall_at_1'][1]['recall_at_1']:.1f} / {1.5 * top['fit_recall_at_1'][1]['fit_recall_at_1']:.1f}")
+    print(f"loss ratio: working {min(ratios):.4f} to {max(ratios):.4f}"
+          + (f"; sign-swapped {min(sign):.4f} to {max(sign):.4f}" if sign else "")
+          + (f"; constant {min(const):.4f} to {max(const):.4f}" if const else ""))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
@@ -86,10 +131,17 @@ def main() -> None:
     p.add_argument("--methods", default=None)
     p.add_argument("--profile", default="regress")
     p.add_argument("--results", default=None)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a card override for every cell (e.g. to measure another budget)")
+    p.add_argument("--summarize", action="store_true",
+                   help="print the Markdown tables and the thresholds' basis from --out, train nothing")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--name", default="", help=argparse.SUPPRESS)
     p.add_argument("--env", default="", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.summarize:
+        summarize(args.out)
+        return
     if args.child:
         _child(args)
         return
@@ -107,6 +159,8 @@ def main() -> None:
                "--env", env_text]
         if args.methods:
             cmd += ["--methods", args.methods]
+        for o in args.set:
+            cmd += ["--set", o]
         subprocess.run(cmd, env=env, check=True)
 
 

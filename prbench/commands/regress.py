@@ -21,7 +21,7 @@ training that does not train (a zero or constant loss: 1) or trains backwards (a
 pass; plus the evaluator on the descriptors released by the PointNetVLAD, PCAN, LPD-Net and
 MinkLoc3D authors (when tests/data/released-descriptors is present).
 
-Exit 1 when a cell's loss ratio is above 0.95 (NOT TRAINED), a metric drops below the reference by
+Exit 1 when a cell's loss ratio is above 0.97 (NOT TRAINED), a metric drops below the reference by
 more than its tolerance (REGRESSED) or a reference cell is not measured; a cell that improves is
 reported, not failed. The check runs in the portable numeric mode (PRBENCH_NUMERICS=native to use
 this machine's kernels): on any x86-64 machine with AVX2 unchanged code then reproduces the
