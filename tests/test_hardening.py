@@ -58,7 +58,6 @@ def check_complete_or_absent(results: Path) -> None:
                 assert len(d["descriptors"]) == data["num_database"]
 
 
-@pytest.mark.slow(seconds=68)
 def test_sigkill_at_random_points_then_run_again(synthetic_smoke_root, tmp_path):
     ref = tmp_path / "uninterrupted"
     t0 = time.perf_counter()

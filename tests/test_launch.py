@@ -25,7 +25,7 @@ def _run_ids(results: Path) -> set[str]:
     return {p.name for p in (results / "runs").glob("*/*/*") if p.is_dir()}
 
 
-@pytest.mark.slow(seconds=62)
+@pytest.mark.slow
 def test_local_launcher_writes_the_inline_tables(synthetic_smoke_root, tmp_path, capsys):
     inline, local = tmp_path / "inline", tmp_path / "local"
     assert main(_tables(synthetic_smoke_root, inline)) == 0
@@ -98,7 +98,7 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
         time.sleep(0.2)
 
 
-@pytest.mark.slow(seconds=71)
+@pytest.mark.slow
 def test_slurm_launcher_through_submitits_local_executor(synthetic_smoke_root, tmp_path, capsys, monkeypatch):
     """Submit (no Slurm here: submitit's local executor), submit nothing again for running cells,
     preempt one job mid-training as Slurm does (SIGUSR2): it checkpoints, is requeued and resumes

@@ -7,8 +7,6 @@ import csv
 import json
 from pathlib import Path
 
-import pytest
-
 from prbench.cli import main
 from prbench.data.sources import dataset_names
 
@@ -23,7 +21,6 @@ def torch_version() -> str:
     return torch.__version__.split("+")[0]
 
 
-@pytest.mark.slow(seconds=89)
 def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_path, capsys):
     args = ["-q", "tables", "--profile", "smoke", "--synthetic", "--data-root", str(synthetic_smoke_root),
             "--results", str(tmp_path), "--threads", "1", *SHORT]

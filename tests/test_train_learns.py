@@ -66,7 +66,6 @@ def fixed_tuple_loss(model, card, ts, root, n=160):
     return float(np.mean(values))
 
 
-@pytest.mark.slow(seconds=35)
 def test_smoke_training_reduces_the_loss(street_world_tree, tmp_path):
     # 24 epochs of the smoke recipe (288 steps): the fixed tuples' loss falls by more than 30 % on
     # every numeric platform simulated (native, ATen default, portable). At 12 epochs it did with
