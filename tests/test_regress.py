@@ -127,8 +127,8 @@ def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
 
 
-# seven trainings of 192 steps: about 200 s on a shared 2-core machine in the native mode, more
-# than the suite's 600 s with MKL's reproducible kernels and four jobs on the cores (measured)
+# seven trainings of 192 steps: 224 s (sign-swapped) and 137 s (constant) in CI beside the check,
+# 428 s and 226 s with MKL COMPATIBLE + ATen DEFAULT kernels on loaded cores (measured): hence the timeout
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
 def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
