@@ -106,22 +106,32 @@ def test_two_processes_on_one_results_folder_train_once(synthetic_smoke_root, tm
     assert all(f"{m['recall_at_1']:.2f}" in out for out, _ in outs)
 
 
-def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic_smoke_root, tmp_path,
-                                                                      monkeypatch, capsys):
+def _full_disk(monkeypatch, fails):
+    """The disk is full for the files whose path ``fails(path)``: their fsync raises ENOSPC (the
+    atomic writer's last step before publishing); ``monkeypatch.undo()`` frees it."""
     import prbench.atomic
 
     real_fsync = os.fsync
 
     def fsync(fd):
-        if "/descriptors/" in os.readlink(f"/proc/self/fd/{fd}"):
+        if fails(os.readlink(f"/proc/self/fd/{fd}")):
             raise OSError(errno.ENOSPC, "No space left on device")
         return real_fsync(fd)
 
     if not Path("/proc/self/fd").is_dir():
         pytest.skip("needs /proc/self/fd to tell which file is written")
     monkeypatch.setattr(prbench.atomic.os, "fsync", fsync)
-    args = ["run", "--methods", METHOD, "--datasets", "oxford", "--synthetic", "--data-root",
-            str(synthetic_smoke_root), "--profile", "smoke", "--results", str(tmp_path), "--threads", "1"]
+
+
+def _run_args(root: Path, results: Path) -> list[str]:
+    return ["run", "--methods", METHOD, "--datasets", "oxford", "--synthetic", "--data-root", str(root),
+            "--profile", "smoke", "--results", str(results), "--threads", "1"]
+
+
+def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic_smoke_root, tmp_path,
+                                                                      monkeypatch, capsys):
+    _full_disk(monkeypatch, lambda path: "/descriptors/" in path)
+    args = _run_args(synthetic_smoke_root, tmp_path)
     rc = main(args)
     err = capsys.readouterr().err
     assert rc == 2 and "No space left on device" in err and "descriptors" in err and "Traceback" not in err
@@ -129,7 +139,7 @@ def test_a_full_disk_while_writing_results_leaves_nothing_half_written(synthetic
     assert not (run / "metrics").exists() or not list((run / "metrics").iterdir())
     assert not list((run / "descriptors").glob("*")), "a partial descriptors file was left"
     assert json.loads((run / "run.json").read_text())["status"] == "trained"     # training was kept
-    monkeypatch.setattr(prbench.atomic.os, "fsync", real_fsync)
+    monkeypatch.undo()                      # space again
     assert main(args) == 0
     check_complete_or_absent(tmp_path)
     assert (run / "metrics" / "synth-oxford.json").is_file()
@@ -139,24 +149,16 @@ def test_a_full_disk_after_a_checkpoint_says_the_run_keeps_it(synthetic_smoke_ro
     """Issue 24: the disk fills up when the run already holds a checkpoint. The message says what
     is on disk (the checkpoint kept, the command that continues from it), not "nothing was
     written"; the run is listed as interrupted and the same command finishes it."""
-    import prbench.atomic
+    checkpoints = []
 
-    real_fsync = os.fsync
-    written = []
+    def second_checkpoint(path):           # the first checkpoint is written, the disk fills after it
+        if "/checkpoints/" not in path:
+            return False
+        checkpoints.append(path)
+        return len(checkpoints) > 1
 
-    def fsync(fd):
-        target = os.readlink(f"/proc/self/fd/{fd}")
-        if "/checkpoints/" in target:
-            if written:
-                raise OSError(errno.ENOSPC, "No space left on device")
-            written.append(target)
-        return real_fsync(fd)
-
-    if not Path("/proc/self/fd").is_dir():
-        pytest.skip("needs /proc/self/fd to tell which file is written")
-    monkeypatch.setattr(prbench.atomic.os, "fsync", fsync)
-    args = ["run", "--methods", METHOD, "--datasets", "oxford", "--synthetic", "--data-root",
-            str(synthetic_smoke_root), "--profile", "smoke", "--results", str(tmp_path), "--threads", "1"]
+    _full_disk(monkeypatch, second_checkpoint)
+    args = _run_args(synthetic_smoke_root, tmp_path)
     rc = main(args)
     err = capsys.readouterr().err
     assert rc == 2 and "No space left on device" in err and "Traceback" not in err
@@ -175,7 +177,7 @@ def test_a_full_disk_after_a_checkpoint_says_the_run_keeps_it(synthetic_smoke_ro
     assert "continue it with\n  prbench train --method " + METHOD in shown
     assert main(["runs", "--results", str(tmp_path), "--prune"]) == 0
     assert f"would remove {run.name} ({METHOD} baseline, interrupted" in capsys.readouterr().out
-    monkeypatch.setattr(prbench.atomic.os, "fsync", real_fsync)
+    monkeypatch.undo()                      # space again
     assert main(args) == 0
     check_complete_or_absent(tmp_path)
     assert json.loads((run / "run.json").read_text())["status"] == "trained"
