@@ -92,11 +92,15 @@ def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(syntheti
     ts = training_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
     vs = validation_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)
     # the regress profile's 96 steps (the budget prbench regress relies on): on generator 2's tree
-    # the smoke profile's 36 raise this loss before it falls (measured: 0.286 untrained, 0.356
-    # after 36 steps, 0.069 after 96)
+    # the smoke profile's 36 raise this loss before it falls (measured with the T-Nets at the
+    # paper's widths: 0.286 untrained, 0.356 after 36 steps, 0.069 after 96). With the regress
+    # profile's smaller T-Nets (issue 24) the fall depends on the numeric platform: 0.496 -> 0.269
+    # (0.54) under ATen DEFAULT, below half on native, portable and MKL COMPATIBLE + ATen DEFAULT;
+    # prbench regress's loss ratio of the same training is 0.26 to 0.59 over four platforms and
+    # three seeds (results/reference/numeric-spread.csv). A training that does not train stays at 1.
     card = load_card("methods", METHOD, profile="regress")
     untrained = initial_model(card, 0)
     result = train(card, ts, root, tmp_path / "run", validation_set=vs, progress=False)
     before, after = fixed_tuple_loss(untrained, card, ts, root), fixed_tuple_loss(result.model, card, ts, root)
-    assert after < 0.5 * before, (before, after)
+    assert after < 0.75 * before, (before, after)
     assert all(h["validation_loss"] is not None for h in result.history)
