@@ -64,13 +64,14 @@ smoke:
   eval: {batch_size: 64}
 
 regress:
-  summary: the recall regression check (prbench regress, CI) on the smoke tree; long enough that training moves every method's recall of the places it trained on
+  summary: the recall regression check (prbench regress, CI) on the smoke tree; long enough that every method's training lowers its fixed loss (the loss ratio)
   synthetic_size: smoke
   cpu_threads: 1
-  # the smoke sizes, 8 epochs of 24 queries (192 steps): a deliberately broken loss then drops
-  # every method's recall of its training places (the "fit" metric of prbench regress) far below
-  # what the working loss reaches (tests/test_regress.py); the test-set recall alone cannot show
-  # the training of the batch-normalised backbones at this budget
+  # the smoke sizes, 8 epochs of 24 queries (192 steps): every working training lowers the fixed
+  # loss of prbench regress to 0.15-0.92 of the untrained network's, a constant loss leaves it at
+  # exactly 1 and a sign-swapped one raises it 1.9-10.6x, on four numeric platforms and three
+  # seeds (results/README.md; tests/test_regress.py). Recall alone cannot tell them apart here.
+  # The PointNet cards' smaller T-Nets at this profile are in methods/_pointnet.yaml
   model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
   train:
     epochs: 8
