@@ -458,8 +458,6 @@ def training_curves_grid(histories: Sequence[tuple[str, dict]], title: str):
     g.set_titles("{col_name}", size=7)
     chars = max(30, int(g.figure.get_figwidth() * 14))     # about 14 characters an inch at 9 pt
     g.figure.suptitle("\n".join(textwrap.wrap(title, chars)), y=1.01, va="bottom", fontsize=9)
-    for ax in g.axes.flat:
-        ax.margins(x=0.05, y=0.08)      # a point at a panel's edge stays visible
     return g
 
 

@@ -40,14 +40,6 @@ def _size(n: int) -> str:
     return f"{n:.1f} GB"
 
 
-def _made_on(r) -> str:
-    """What the run identity records of how it computed: ``cpu x1 thread, torch 2.13.0, numerics
-    portable (ATen AVX2, kernel probe ...)`` (prbench.store.describe_run_execution)."""
-    from ..store import describe_run_execution
-
-    return describe_run_execution(r)
-
-
 def live_status(store, r) -> str:
     """A run's status as ``runs``, ``runs --show`` and ``--prune`` all say it: the manifest's for a
     finished run; for an unfinished one what is happening to it now (``training now`` while a
@@ -77,6 +69,7 @@ def _show(store, r, results: str | None) -> int:
     from tabulate import tabulate
 
     from ..numerics import describe
+    from ..store import describe_run_execution
 
     m = r.manifest
     status = live_status(store, r)
@@ -87,7 +80,7 @@ def _show(store, r, results: str | None) -> int:
     ident = m.get("identity") or {}
     facts = [("run", f"{r.run_id} ({r.path})"), ("method", r.method), ("protocol", r.protocol),
              ("profile", m.get("profile")), ("seed", m.get("seed")), ("status", status),
-             ("made on", _made_on(r)),
+             ("made on", describe_run_execution(r)),
              ("numerics", describe((m.get("environment") or {}).get("numerics"))),
              ("code", ident.get("code_version")),
              ("overrides", " ".join(m.get("overrides") or []) or "–"), ("data", m.get("data")),
@@ -150,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import METHODS
     from ..errors import UnknownNameError
     from ..paths import default_results_dir
-    from ..store import RunStore, code_version
+    from ..store import RunStore, code_version, describe_run_execution
 
     store = RunStore(args.results or default_results_dir())
     method = METHODS.canonical(args.method) if args.method else None
@@ -169,6 +162,13 @@ def run(args: argparse.Namespace) -> int:
     def stale(r) -> bool:
         return r.manifest.get("identity", {}).get("code_version") not in (None, current)
 
+    statuses: dict[str, str] = {}
+
+    def status_of(r) -> str:     # one lock probe per run and command
+        if r.run_id not in statuses:
+            statuses[r.run_id] = live_status(store, r)
+        return statuses[r.run_id]
+
     rows, stopped = [], []
     for r in runs:
         metrics = []
@@ -185,11 +185,11 @@ def run(args: argparse.Namespace) -> int:
             if prior:
                 origin += f" (from {prior.get('run_id')}'s step {prior.get('step')})"
         seed = r.manifest.get("seed", "?")
-        status = live_status(store, r)
+        status = status_of(r)
         if status == "interrupted":
             stopped.append(r)
         rows.append([r.run_id, r.method, r.protocol, r.manifest.get("profile", "?"), "–" if seed is None else seed,
-                     status + (" (stale)" if stale(r) else ""), origin, _made_on(r), ", ".join(metrics) or "–",
+                     status + (" (stale)" if stale(r) else ""), origin, describe_run_execution(r), ", ".join(metrics) or "–",
                      _size(r.size_bytes())])
     if rows:
         print(tabulate(rows, headers=["run", "method", "protocol", "profile", "seed", "status", "weights",
@@ -209,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if stale(r):
                 doomed.append(r)
-            elif live_status(store, r) == "interrupted":   # not one in training now or queued
+            elif status_of(r) == "interrupted":   # not one in training now or queued
                 doomed.append(r)
     if not doomed:
         if args.prune:
@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     verb = "removing" if args.yes else "would remove"
     for r in doomed:
-        print(f"{verb} {r.run_id} ({r.method} {r.protocol}, {live_status(store, r)}{', stale' if stale(r) else ''}, "
+        print(f"{verb} {r.run_id} ({r.method} {r.protocol}, {status_of(r)}{', stale' if stale(r) else ''}, "
               f"{_size(r.size_bytes())})")
         if args.yes:
             store.remove(r)
