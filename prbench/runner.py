@@ -29,6 +29,10 @@ from .store import (STATUS_TRAINED, STATUS_WEIGHTS, RunFolder, RunStore, environ
 
 log = logging.getLogger("prbench.run")
 
+#: the data hash of a run planned on a synthetic tree not generated yet (``--dry-run``): it
+#: matches no stored run, as the tree's own hash is not known before its CSVs exist
+PENDING_DATA = "synthetic tree not generated yet"
+
 # The profiles (their names, the synthetic tree and the CPU threads of each) are the catalog's,
 # read from methods/_profiles.yaml: prbench.catalog.profile(name), profile_names().
 
@@ -135,6 +139,7 @@ class Planned:
     state: str             # "reuse" | "resume" | "train"
     estimate_s: float | None = None
     continues: tuple[str, int] | None = None   # "resume" from a shorter run: (its run id, the step)
+    evaluate_s: float | None = None            # --dry-run: seconds to embed what is not evaluated yet
 
     @property
     def action(self) -> str:
@@ -147,12 +152,16 @@ class Runner:
     """Trains and evaluates experiments on one benchmark tree, into one run store."""
 
     def __init__(self, source, store: RunStore | None, *, device: str | None = "auto", progress: bool = True,
-                 checkpoint_minutes: float = 10.0, continue_shorter: bool = True):
+                 checkpoint_minutes: float = 10.0, continue_shorter: bool = True, dry_run: bool = False):
         """``store`` may be None for a runner that only serves the data sets (``prbench train --out``).
         ``continue_shorter``: a run not yet started continues from the newest checkpoint of a stored
         run that differs from it only in fewer ``train.epochs`` (:meth:`RunStore.shorter`), the same
-        steps it would take from scratch; False trains from scratch (``--retrain``)."""
+        steps it would take from scratch; False trains from scratch (``--retrain``).
+        ``dry_run``: plans only: the sets are built in memory from the CSVs (no cache file, no points
+        check), and a ``pending`` source (a synthetic tree not generated yet) is planned from its
+        measured footprint (:mod:`prbench.data.synthetic.footprint`)."""
         self.source = source
+        self.dry_run = dry_run
         self.continue_shorter = continue_shorter
         self.store = store
         self.device = device
@@ -163,13 +172,21 @@ class Runner:
         self._validation: dict[str, Any] = {}
         self._evaluation: dict[str, Any] = {}
         self._rates: dict | None = None
+        self._timed: dict = {}            # network -> seconds per cloud (train, eval), for --dry-run
+        self._overhead: dict | None = None
 
     # -- data ---------------------------------------------------------------------------------
+    def _set_options(self) -> dict:
+        if getattr(self.source, "pending", False):
+            raise PrbenchError(f"{self.source.describe()}: a dry run has no sets to read",
+                               hint="run the command without --dry-run to generate it")
+        return {"progress": self.progress, **({"cache_write": False, "check_points": False} if self.dry_run else {})}
+
     def training_set(self, protocol: str):
         if protocol not in self._training:
             from .data.queries import training_set
 
-            self._training[protocol] = training_set(self.source, protocol, progress=self.progress)
+            self._training[protocol] = training_set(self.source, protocol, **self._set_options())
         return self._training[protocol]
 
     def validation_set(self, protocol: str):
@@ -177,7 +194,7 @@ class Runner:
             from .data.queries import validation_set
 
             try:
-                vs = validation_set(self.source, protocol, progress=self.progress)
+                vs = validation_set(self.source, protocol, **self._set_options())
             except PrbenchError as e:
                 log.warning("no validation loss for %s: %s", protocol, e.message)
                 vs = None
@@ -188,8 +205,33 @@ class Runner:
         if dataset not in self._evaluation:
             from .data.queries import evaluation_set
 
-            self._evaluation[dataset] = evaluation_set(self.source, dataset, progress=self.progress)
+            self._evaluation[dataset] = evaluation_set(self.source, dataset, **self._set_options())
         return self._evaluation[dataset]
+
+    def _footprint(self) -> dict | None:
+        from .data.synthetic.footprint import footprint
+
+        return footprint(self.source.size) if self.source.size else None
+
+    def training_queries(self, protocol: str) -> int | None:
+        """The training queries of ``protocol``: of the training set, or, for a pending source, of
+        the footprint measured for its size (None where none is)."""
+        if not getattr(self.source, "pending", False):
+            return len(self.training_set(protocol))
+        fp = self._footprint()
+        return None if fp is None else fp["training_queries"].get(protocol)
+
+    def evaluation_clouds(self, dataset: str) -> int | None:
+        """The submaps an evaluation on ``dataset`` embeds (as :meth:`training_queries`)."""
+        if not getattr(self.source, "pending", False):
+            es = self.evaluation_set(dataset)
+            n = sum(map(len, es.database_files))
+            if any((rows < 0).any() for rows in es.query_rows):   # queries outside the database
+                n += sum(map(len, es.query_files))
+            return n
+        fp = self._footprint()
+        entry = None if fp is None else fp["evaluation"].get(dataset)
+        return None if entry is None else int(entry["database"])
 
     # -- planning -----------------------------------------------------------------------------
     def identity(self, exp: Experiment, card: Card | None = None) -> dict:
@@ -197,17 +239,24 @@ class Runner:
         if exp.weights:
             return weights_identity(card.data, protocol=exp.protocol, profile=exp.profile,
                                     weights_sha256=exp.weights_sha256)
-        ts = self.training_set(exp.protocol)
-        return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=ts.data_hash,
+        # a pending tree has no hash yet: an identity that matches no stored run
+        data_hash = PENDING_DATA if getattr(self.source, "pending", False) else self.training_set(exp.protocol).data_hash
+        return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=data_hash,
                             seed=exp.seed, execution=execution(self.device))
 
     def plan(self, exp: Experiment, *, time_steps: bool = False) -> Planned:
         """What running ``exp`` would do, with a training-time estimate: from the store's finished
-        runs of the same method and profile, else (``time_steps``, for ``--dry-run``) from two
-        timed training steps on random clouds (:meth:`timed_estimate`)."""
+        runs of the same method and profile, or (``time_steps``, for ``--dry-run``) for every run
+        alike from its network's timed passes on this machine (:meth:`timed_estimate`), so that the
+        estimates of one plan compare."""
         planned = self._plan(exp)
-        if time_steps and planned.estimate_s is None and planned.state in ("train", "resume"):
-            planned.estimate_s = self.timed_estimate(exp, planned.card)
+        if time_steps and planned.state in ("train", "resume"):
+            full = self.timed_estimate(exp, planned.card)
+            if full is not None and planned.state == "resume":
+                done = planned.continues[1] if planned.continues else planned.run.checkpoint_steps()[0][0]
+                steps = self.steps_of(exp, planned.card)
+                full *= max(0.0, 1.0 - done / steps) if steps else 1.0
+            planned.estimate_s = full
         return planned
 
     def _plan(self, exp: Experiment) -> Planned:
@@ -283,37 +332,110 @@ class Runner:
         steps = self.steps_of(exp, card)
         return None if steps is None else float(np.median(rates)) * steps
 
-    def timed_estimate(self, exp: Experiment, card: Card, clouds: int = 2) -> float | None:
-        """Seconds to train ``exp``, from the second of two forward + backward passes of its
-        network over ``clouds`` random clouds, scaled to the clouds of one step and the steps of
-        the run (no data read, nothing stored; the optimiser, mining and data loading are left
-        out, so it errs low)."""
+    #: seconds of a whole training run per second of its network's passes (forward, backward and
+    #: the optimiser step: what :meth:`timed_estimate` times), for a profile with no finished run in
+    #: the store to measure it from: start-up, mining, data loading and validation. 1.40-1.75
+    #: (median 1.48) over the nine methods' regress runs on a 2-core machine, each run's
+    #: ``train_seconds`` over its epochs' ``model_seconds``.
+    ENGINE_OVERHEAD = 1.5
+
+    def engine_overhead(self, profile: str) -> float:
+        """:data:`ENGINE_OVERHEAD`, measured on the store's finished runs of ``profile`` where it has
+        some (their median): a ratio of two times of one run, so it holds whatever load it ran under."""
+        if self._overhead is None:
+            self._overhead = {}
+            for r in self.store.runs() if self.store is not None else []:
+                epochs = r.manifest.get("history") if r.trained else None
+                try:                   # the run's wall time (start-up included) over its passes' time
+                    total = float(r.manifest["train_seconds"])
+                    model = sum(float(e["model_seconds"]) for e in epochs)
+                except (KeyError, TypeError, ValueError):    # no history, or one of another version
+                    continue
+                if model > 0 and total >= model:
+                    self._overhead.setdefault(r.manifest.get("profile"), []).append(total / model)
+        measured = self._overhead.get(profile)
+        return float(np.median(measured)) if measured else self.ENGINE_OVERHEAD
+
+    def timed_pass(self, exp: Experiment, card: Card, *, training: bool) -> float:
+        """Seconds per cloud of ``exp``'s network on this machine now: a training pass (forward,
+        backward, an Adam step; training mode) or an evaluation pass (eval mode, no gradients), on
+        random clouds (no data read, nothing stored). The faster of two passes after a warm-up,
+        over one training step's clouds (or one evaluation batch), or as many as fit in about a
+        second where that is fewer; timed once per network, mode and device."""
+        import json
+
         import torch
 
         from .embed import resolve_device
         from .train import Recipe, initial_model
 
+        recipe = Recipe.from_card(card)
+        dev = resolve_device(self.device)
+        most = recipe.queries_per_batch * recipe.clouds_per_tuple if training else int(card.get("eval.batch_size", 16))
+        key = (json.dumps(card.data.get("model"), sort_keys=True, default=str), recipe.num_points, most,
+               training, str(dev), torch.get_num_threads())
+        if key in self._timed:
+            return self._timed[key]
+        net = initial_model(card, exp.seed).to(dev).train(training)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-6)
+        gen = torch.Generator().manual_seed(0)
+
+        def timed(n: int) -> float:
+            x = (torch.rand(n, recipe.num_points, 3, generator=gen) * 2 - 1).to(dev)
+            t0 = time.perf_counter()
+            if training:
+                opt.zero_grad(set_to_none=True)
+                net(x).sum().backward()
+                opt.step()
+            else:
+                with torch.no_grad():
+                    net(x)
+            if dev.type == "cuda":
+                torch.cuda.synchronize(dev)
+            return time.perf_counter() - t0
+
+        n = min(2, most)
+        timed(n)                                      # warm-up: the first pass allocates
+        probe = timed(n) / n
+        # the whole step (or batch) where it takes at most a second: fewer clouds cost more per cloud
+        n = most if probe * most <= 1.0 else max(n, int(1.0 / probe))
+        self._timed[key] = min(timed(n), timed(n)) / n
+        return self._timed[key]
+
+    def timed_estimate(self, exp: Experiment, card: Card) -> float | None:
+        """Seconds to train ``exp`` on this machine: its network's timed training pass
+        (:meth:`timed_pass`) times the clouds of a step, the steps of the run and the engine's
+        overhead (:meth:`engine_overhead`). None where the steps are unknown."""
+        from .train import Recipe
+
         steps = self.steps_of(exp, card)
         if not steps:
             return None
         recipe = Recipe.from_card(card)
-        dev = resolve_device(self.device)
-        net = initial_model(card, exp.seed).to(dev).train()
-        n = min(clouds, recipe.queries_per_batch * recipe.clouds_per_tuple)
-        x = torch.rand(n, recipe.num_points, 3, generator=torch.Generator().manual_seed(0)).to(dev) * 2 - 1
-        seconds = 0.0
-        for _ in range(2):
-            t0 = time.perf_counter()
-            net(x).sum().backward()
-            if dev.type == "cuda":
-                torch.cuda.synchronize(dev)
-            seconds = time.perf_counter() - t0
-        per_step = seconds * recipe.queries_per_batch * recipe.clouds_per_tuple / n
-        return per_step * steps
+        per_cloud = self.timed_pass(exp, card, training=True)
+        return per_cloud * recipe.queries_per_batch * recipe.clouds_per_tuple * steps * self.engine_overhead(exp.profile)
+
+    def evaluation_estimate(self, planned: Planned, datasets: Sequence[str], *, untrained: bool) -> float | None:
+        """Seconds to evaluate ``planned`` on the ``datasets`` whose metrics its run does not store
+        yet: the submaps each embeds times the network's timed evaluation pass, three times over
+        with ``untrained`` (``prbench tables``: the trained network, the untrained one and the
+        untrained one with data statistics). 0 when every one is stored; None where a count is unknown."""
+        exp, run = planned.experiment, planned.run
+        todo = [d for d in datasets if not (run is not None and run.ready and run.metrics(d) is not None)]
+        if not todo:
+            return 0.0
+        counts = [self.evaluation_clouds(d) for d in todo]
+        if any(c is None for c in counts):
+            return None
+        per_cloud = self.timed_pass(exp, planned.card, training=False)
+        passes = 3 if untrained and not exp.weights else 1
+        return per_cloud * sum(counts) * passes
 
     def steps_of(self, exp: Experiment, card: Card) -> int | None:
         tr = card.data.get("train", {})
-        n = len(self.training_set(exp.protocol))
+        n = self.training_queries(exp.protocol)
+        if n is None:
+            return None
         limit = tr.get("max_queries_per_epoch") or n
         per_epoch = min(n, limit) // max(1, int(tr.get("queries_per_batch", 1)))
         return int(per_epoch * int(tr.get("epochs", 1)))

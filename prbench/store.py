@@ -340,6 +340,18 @@ class RunStore:
             raise PrbenchError(f"the results folder {self.results_dir} is not writable: {e.strerror or e}",
                                hint="pass --results DIR with a writable folder") from None
 
+    def unwritable(self) -> str | None:
+        """Why the results folder could not be written, judged without writing (``--dry-run``):
+        the permissions of the folder, or of the nearest one above it that exists; None if it could."""
+        here = self.root
+        while not here.exists() and here != here.parent:
+            here = here.parent
+        if not here.is_dir():
+            return f"{here} is not a folder"
+        if not os.access(here, os.W_OK | os.X_OK):
+            return f"{here} is not writable"
+        return None
+
     def path_for(self, method: str, protocol: str, run_id: str) -> Path:
         return self.root / method / protocol / run_id
 

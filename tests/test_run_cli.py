@@ -178,7 +178,7 @@ def test_the_synthetic_tree_follows_the_profile(monkeypatch):
 
     sizes = []
     monkeypatch.setattr(sources, "resolve_source",
-                        lambda root, synthetic, size: sizes.append(size) or sources.Source(Path("x"), synthetic, size))
+                        lambda root, synthetic, size, generate: sizes.append(size) or sources.Source(Path("x"), synthetic, size))
     for profile in ("paper", "cpu", "smoke", "regress"):
         resolve_data(argparse.Namespace(data_root=None, synthetic=True), profile)
     assert sizes == ["full", "cpu", "smoke", "smoke"]

@@ -88,7 +88,7 @@ def resolve_profile(profile: str | None, device: str) -> str:
 
 def resolve_data(args: argparse.Namespace, profile: str):
     """The benchmark of ``--data-root``/``--synthetic``; the synthetic tree, when none is named, of
-    the profile's ``synthetic_size``."""
+    the profile's ``synthetic_size`` (under ``--dry-run`` not generated: a pending source)."""
     from ..catalog import profile as get_profile
     from ..data.sources import resolve_source
     from ..errors import CardError
@@ -100,7 +100,8 @@ def resolve_data(args: argparse.Namespace, profile: str):
                         f"not know which tree to use",
                         hint="add synthetic_size: smoke, cpu or full to the profile, or pass --data-root "
                              "with a tree written by prbench synth")
-    source = resolve_source(args.data_root, synthetic=args.synthetic, size=size)
+    source = resolve_source(args.data_root, synthetic=args.synthetic, size=size,
+                            generate=not getattr(args, "dry_run", False))
     log.info("data: %s", source.describe())
     return source
 
@@ -139,12 +140,18 @@ def apply_threads(threads: int | None, profile: str | None = None, device: str |
     return threads
 
 
-def open_store(args: argparse.Namespace):
+def open_store(args: argparse.Namespace, *, dry_run: bool = False):
+    """The run store of ``--results``, checked to be writable (by a write, or for a dry run, which
+    writes nothing, by its permissions: a warning)."""
     from ..paths import default_results_dir
     from ..store import RunStore
 
     store = RunStore(args.results or default_results_dir())
-    store.check_writable()
+    if not dry_run:
+        store.check_writable()
+    elif (why := store.unwritable()) is not None:
+        log.warning("the results folder %s is not writable (%s): the command without --dry-run would "
+                    "stop there; pass --results DIR with a writable folder", store.results_dir, why)
     return store
 
 
@@ -182,14 +189,102 @@ def parse_weights(items, methods=None, *, protocols: bool = False) -> dict:
     return out
 
 
+def _duration(seconds: float) -> str:
+    if seconds >= 7200:
+        return f"{seconds / 3600:.1f} h"
+    if seconds >= 600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 0.5:
+        return "under 1 s"
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def _about(seconds: float) -> str:
+    text = _duration(seconds)
+    return text if text.startswith("under") else f"about {text}"
+
+
 def format_plan(planned) -> str:
-    """The plan table; an estimate is from the store's finished runs, or from timed steps
-    (``--dry-run``) where there are none."""
+    """The plan table and its totals; an estimate is from the store's finished runs, or, under
+    ``--dry-run``, from timed passes of each network on this machine (with a column for the
+    evaluations), one after the other in one process."""
     from tabulate import tabulate
 
+    evaluations = any(p.evaluate_s is not None for p in planned)
     rows = []
     for p in planned:
-        est = "–" if p.estimate_s is None else (f"{p.estimate_s / 60:.1f} min" if p.estimate_s >= 60
-                                                 else f"{p.estimate_s:.0f} s")
-        rows.append([p.experiment.describe(), p.action, p.run.run_id if p.run else "(new)", est])
-    return tabulate(rows, headers=["experiment", "action", "run", "training time (estimate)"])
+        row = [p.experiment.describe(), p.action, p.run.run_id if p.run else "(new)",
+               "–" if p.estimate_s is None else _duration(p.estimate_s)]
+        if evaluations:
+            row.append("–" if p.evaluate_s is None else "stored" if p.evaluate_s == 0 else _duration(p.evaluate_s))
+        rows.append(row)
+    headers = ["experiment", "action", "run", "training time (estimate)"] + (["evaluation (estimate)"] if evaluations else [])
+    return tabulate(rows, headers=headers) + "\n" + plan_totals(planned)
+
+
+def plan_totals(planned) -> str:
+    """One line: how many runs each action takes and the time of those with an estimate."""
+    groups: dict[str, list] = {}
+    for p in planned:
+        kind = p.state.split(" ")[0]
+        groups.setdefault({"skip": "skipped"}.get(kind, kind), []).append(p)
+    words = {"train": "to train", "resume": "to resume", "reuse": "reused", "evaluate": "to evaluate",
+             "skipped": "skipped (--stored-only)"}
+    parts = []
+    for kind in ("train", "resume", "evaluate", "reuse", "skipped"):
+        ps = groups.get(kind, [])
+        if not ps:
+            continue
+        part = f"{len(ps)} {words[kind]}"
+        if kind in ("train", "resume"):
+            known = [p.estimate_s for p in ps if p.estimate_s is not None]
+            if known:
+                part += f" ({_about(sum(known))}" + ("" if len(known) == len(ps)
+                                                      else f" for the {len(known)} with an estimate") + ")"
+        parts.append(part)
+    line = "plan: " + (", ".join(parts) if parts else "nothing to do")
+    evals = [p.evaluate_s for p in planned if p.evaluate_s is not None]
+    if any(evals):
+        missing = sum(p.evaluate_s is None for p in planned)
+        line += f"; evaluations {_about(sum(evals))}" + (f" ({missing} without an estimate)" if missing else "")
+    known = [p.estimate_s for p in planned if p.estimate_s is not None and p.state.split(" ")[0] in ("train", "resume")]
+    if known or any(evals):
+        line += f"; in all {_about(sum(known) + sum(evals))}, one run after another"
+    return line
+
+
+def _size(n: float) -> str:
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:,.0f} MB"
+
+
+def describe_pending(source, planned=()) -> str | None:
+    """For a dry run on a synthetic tree not generated yet: what the command would generate first,
+    with its size, time and the free space there, and what that means for the ``planned`` runs;
+    None for any other source."""
+    import shutil
+
+    if not getattr(source, "pending", False):
+        return None
+    from ..data.synthetic import default_workers, knob_defaults
+    from ..data.synthetic.footprint import footprint, generation_seconds
+    from ..data.synthetic.sets import SETS, run_plans
+
+    fp = footprint(source.size, source.seed or 0)
+    text = (f"the synthetic tree (size {source.size}, seed {source.seed}) is not generated yet: the command "
+            f"without --dry-run generates it first, into {source.root}")
+    if fp is None:
+        return text + " (its size and time are not measured for this generator)"
+    jobs = sum(len(run_plans(spec, source.size, knob_defaults()["partial_runs"])) for spec in SETS.values())
+    workers = default_workers(jobs)
+    text += (f", about {_size(fp['bytes'])} in about {_duration(generation_seconds(fp, workers))} "
+             f"with {workers} worker process{'es' if workers != 1 else ''}")
+    here = source.root
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    free = shutil.disk_usage(here).free
+    if free < fp["bytes"] * 1.1:
+        text += f"; only {_size(free)} are free there (PRBENCH_HOME=DIR puts the data home elsewhere)"
+    if any(not p.experiment.weights for p in planned):
+        text += ("; until it exists no trained run of the store can match (a run's identity holds the "
+                 "tree's hash), so each is planned to train, for the steps of the measured tree")
+    return text

@@ -8,7 +8,8 @@ import time
 
 from ._common import (add_data_arguments, add_dry_run_argument, add_loss_argument, add_overrides_argument,
                       add_profile_argument, add_protocol_argument, add_seeds_argument, add_weights_argument,
-                      apply_threads, format_plan, open_store, parse_weights, resolve_data, resolve_profile)
+                      apply_threads, describe_pending, format_plan, open_store, parse_weights, resolve_data,
+                      resolve_profile)
 from ..launch import add_launcher_arguments
 
 HELP = "train (or reuse) methods, evaluate them on datasets, print AR@1% and AR@1"
@@ -43,7 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="train afresh even where a stored run matches: the stored one is set aside "
                         "(renamed <run-id>~1, kept, listed by prbench runs) and a new one trained from "
                         "scratch, not continued from a stored run with fewer epochs")
-    add_dry_run_argument(p, "print the plan (train, resume, reuse) and stop")
+    add_dry_run_argument(p, "print the plan (train, resume, reuse) with its time estimates and stop, "
+                            "writing nothing (not even the synthetic tree)")
     add_data_arguments(p)
     add_launcher_arguments(p)
 
@@ -58,7 +60,8 @@ def _set_aside(runner, store, planned, *, dry_run: bool):
     if run_ is None or planned.experiment.weights:
         return planned
     if dry_run:
-        return replace(planned, state=f"train (sets {run_.run_id} aside)", run=None)
+        return replace(planned, state=f"train (sets {run_.run_id} aside)", run=None,
+                       estimate_s=runner.timed_estimate(planned.experiment, planned.card))
     try:
         with store.lock(run_, wait=False):
             moved = store.set_aside(run_)
@@ -92,16 +95,22 @@ def run(args: argparse.Namespace) -> int:
             for m in methods if m not in given for s in range(args.seeds)]
     exps += [experiment(m, proto["name"], profile, args.overrides, weights=given[m]) for m in methods if m in given]
     exps.sort(key=lambda e: methods.index(e.method))
-    store = open_store(args)
+    store = open_store(args, dry_run=args.dry_run)
     apply_threads(job_threads(launcher, args.threads, profile), profile, args.device)
 
     source = resolve_data(args, profile)
     datasets = dataset_names(wanted, synthetic=source.synthetic)
     runner = Runner(source, store, device=args.device, progress=not args.quiet,
-                    continue_shorter=not args.retrain)   # --retrain: from scratch, not from a shorter run
+                    continue_shorter=not args.retrain,   # --retrain: from scratch, not from a shorter run
+                    dry_run=args.dry_run)
     planned = [runner.plan(e, time_steps=args.dry_run) for e in exps]
     if args.retrain:
         planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
+    if args.dry_run:
+        for p in planned:
+            p.evaluate_s = runner.evaluation_estimate(p, datasets, untrained=False)
+        if (pending := describe_pending(source, planned)) is not None:
+            print(pending)
     print(format_plan(planned))
     needed = {run_id_of(p.identity): (p, set(datasets)) for p in planned}
     if args.dry_run:

@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 
 from ._common import (add_data_arguments, add_dry_run_argument, add_overrides_argument, add_profile_argument,
-                      add_seeds_argument, add_weights_argument, apply_threads, format_plan, open_store,
-                      parse_weights, resolve_data, resolve_profile)
+                      add_seeds_argument, add_weights_argument, apply_threads, describe_pending, format_plan,
+                      open_store, parse_weights, resolve_data, resolve_profile)
 from ..launch import add_launcher_arguments
 
 HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
@@ -41,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          "fill the cells of METHOD as published (Table 1/2 rows) with the weights in FILE "
                          "(prbench import of the authors' checkpoint) instead of training it; @baseline or "
                          "@refine for one protocol only; the captions name the source")
-    add_dry_run_argument(p, "print the runs to train, resume or reuse, then stop")
+    add_dry_run_argument(p, "print the runs to train, resume or reuse with their time estimates, then stop, "
+                            "writing nothing (not even the synthetic tree)")
     p.add_argument("--stored-only", action="store_true",
                    help="train nothing: render what the store has (and cells of given --weights), missing cells as '–'")
     add_data_arguments(p)
@@ -98,10 +99,10 @@ def run(args: argparse.Namespace) -> int:
                                + (f" under the {proto} protocol" if proto else ""),
                                hint="the weights fill the rows of the published methods (Table 1 baseline, "
                                     "Table 2 refinement); prbench list tables")
-    store = open_store(args)
+    store = open_store(args, dry_run=args.dry_run)
     apply_threads(job_threads(launcher, args.threads, profile), profile, args.device)
     source = resolve_data(args, profile)
-    runner = Runner(source, store, device=args.device, progress=not args.quiet)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet, dry_run=args.dry_run)
 
     # one entry per distinct run (identity), with the union of datasets it is evaluated on
     needed: dict[str, tuple] = {}
@@ -123,6 +124,12 @@ def run(args: argparse.Namespace) -> int:
                  for p in plans]
     else:
         shown = plans
+    if args.dry_run:
+        for p in shown:
+            if not p.state.startswith("skip"):
+                p.evaluate_s = runner.evaluation_estimate(p, sorted(needed[run_id_of(p.identity)][1]), untrained=True)
+        if (pending := describe_pending(source, shown)) is not None:
+            print(pending)
     print(format_plan(shown))
     print(f"{len(plans)} distinct runs for {len(specs)} table{'s' if len(specs) != 1 else ''}")
     if args.dry_run:

@@ -76,8 +76,9 @@ def _validated_inputs(data_root, protos: Sequence[Mapping], datasets, *, synthet
     return _Inputs(source, report, train_of, eval_names)
 
 
-def _cached(path: Path, build):
-    """Load ``path`` if present, else build, save atomically and return it."""
+def _cached(path: Path, build, write: bool = True):
+    """Load ``path`` if present, else build, save atomically (unless not ``write``: a dry run
+    plans from the set without leaving a file) and return it."""
     if path.is_file():
         try:
             out = load_prepared(path)
@@ -86,14 +87,16 @@ def _cached(path: Path, build):
         except DataError as e:  # a file from another version: rebuild it
             log.info("rebuilding %s (%s)", path, e.problems[0])
     obj = build()
-    obj.save(path)
+    if write:
+        obj.save(path)
     return obj
 
 
 def _cached_set(kind: str, data_root, proto: Mapping | None, dataset: str | None, *,
-                cache_dir: str | os.PathLike | None, **options) -> TrainingSet | EvaluationSet:
+                cache_dir: str | os.PathLike | None, cache_write: bool = True, **options) -> TrainingSet | EvaluationSet:
     """The set of ``kind`` ("training" or "validation" of ``proto``, "evaluation" of ``dataset``):
-    validate the tree, then load the cached set or build and cache it."""
+    validate the tree, then load the cached set or build and cache it (``cache_write`` False:
+    build it in memory, write nothing)."""
     cache = Path(cache_dir) if cache_dir is not None else _default_cache()
     inputs = _validated_inputs(data_root, [proto] if proto is not None else [],
                                [dataset] if kind == "evaluation" else None, cache=cache, **options)
@@ -107,12 +110,12 @@ def _cached_set(kind: str, data_root, proto: Mapping | None, dataset: str | None
         train = inputs.train_of[name]
         probe = input_hash(report, proto, train, kind)
         build = partial(build_training_set, report, proto, train, kind)
-    return _cached(cache / f"{kind}-{name}-{probe[:16]}.npz", build)
+    return _cached(cache / f"{kind}-{name}-{probe[:16]}.npz", build, cache_write)
 
 
 def training_set(data_root=None, protocol: str = "baseline", *, synthetic: bool = False, size: str = "cpu",
                  seed: int = 0, cache_dir: str | os.PathLike | None = None, progress: bool = True,
-                 check_points: bool = True) -> TrainingSet:
+                 check_points: bool = True, cache_write: bool = True) -> TrainingSet:
     """The training tuples of ``protocol`` on a tree (the real one or, with ``synthetic``, the
     synthetic stand-in; see :func:`prbench.data.sources.resolve_source`).
 
@@ -124,27 +127,30 @@ def training_set(data_root=None, protocol: str = "baseline", *, synthetic: bool 
     from .sources import protocol as get_protocol
 
     return _cached_set("training", data_root, get_protocol(protocol), None, cache_dir=cache_dir,
-                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points)
+                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points,
+                       cache_write=cache_write)
 
 
 def validation_set(data_root=None, protocol: str = "baseline", *, synthetic: bool = False, size: str = "cpu",
                    seed: int = 0, cache_dir: str | os.PathLike | None = None, progress: bool = True,
-                   check_points: bool = True) -> TrainingSet:
+                   check_points: bool = True, cache_write: bool = True) -> TrainingSet:
     """The validation tuples of ``protocol`` (``test_queries_baseline``: the in-region rows of the
     baseline training folders; the refine protocol uses the same, as the official code does)."""
     from .sources import protocol as get_protocol
 
     proto = get_protocol(get_protocol(protocol).get("validation") or "baseline")
     return _cached_set("validation", data_root, proto, None, cache_dir=cache_dir,
-                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points)
+                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points,
+                       cache_write=cache_write)
 
 
 def evaluation_set(data_root=None, dataset: str = "oxford", *, synthetic: bool = False, size: str = "cpu",
                    seed: int = 0, cache_dir: str | os.PathLike | None = None, progress: bool = True,
-                   check_points: bool = True) -> EvaluationSet:
+                   check_points: bool = True, cache_write: bool = True) -> EvaluationSet:
     """The evaluation sets of one dataset (with ``synthetic``, a real name maps to its twin)."""
     return _cached_set("evaluation", data_root, None, dataset, cache_dir=cache_dir,
-                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points)
+                       synthetic=synthetic, size=size, seed=seed, progress=progress, check_points=check_points,
+                       cache_write=cache_write)
 
 
 def _manifest_entry(obj, kind: str, name: str) -> dict:

@@ -19,26 +19,29 @@ _logged: set[tuple[str, str]] = set()  # each real -> synthetic mapping is said 
 
 @dataclass(frozen=True)
 class Source:
-    """A benchmark tree: ``root`` is its ``benchmark_datasets`` folder."""
+    """A benchmark tree: ``root`` is its ``benchmark_datasets`` folder. ``pending``: the synthetic
+    tree that ``--synthetic`` would generate there first (a dry run's source: nothing at ``root`` yet)."""
 
     root: Path
     synthetic: bool = False
     size: str | None = None
     seed: int | None = None
+    pending: bool = False
 
     def describe(self) -> str:
         if self.synthetic:
             extra = f" (size {self.size}, seed {self.seed})" if self.size is not None else ""
-            return f"synthetic benchmark {self.root}{extra}"
+            return f"synthetic benchmark {self.root}{extra}" + (", not generated yet" if self.pending else "")
         return f"benchmark {self.root}"
 
 
 def resolve_source(data_root: str | os.PathLike | Source | None = None, *, synthetic: bool = False,
-                   size: str = "cpu", seed: int = 0) -> Source:
+                   size: str = "cpu", seed: int = 0, generate: bool = True) -> Source:
     """The tree to read: the real benchmark (``data_root``, ``$PRBENCH_DATA_ROOT`` or the default
     data root; see :func:`prbench.data.runs.find_data_root`) or, with ``synthetic``, the
     synthetic stand-in: ``data_root`` if given (a tree written by ``prbench synth``), else the one
-    of ``size``/``seed`` under the data home, generated on first use."""
+    of ``size``/``seed`` under the data home, generated on first use (not ``generate``: a
+    ``pending`` source where it would be generated, for a dry run)."""
     from .runs import find_data_root
 
     if isinstance(data_root, Source):
@@ -59,8 +62,10 @@ def resolve_source(data_root: str | os.PathLike | Source | None = None, *, synth
             return Source(root, True, info.get("size"), info.get("seed"))
         if size not in SIZES:
             raise UnknownNameError("synthetic size", size, SIZES)
-        from .synthetic import ensure_tree
+        from .synthetic import current_tree, default_tree, ensure_tree
 
+        if not generate and current_tree(size=size, seed=seed) is None:
+            return Source(default_tree(size=size, seed=seed), True, size, seed, pending=True)
         return Source(Path(ensure_tree(size=size, seed=seed)), True, size, seed)
     return Source(find_data_root(data_root), False)
 

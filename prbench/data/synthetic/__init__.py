@@ -29,7 +29,7 @@ from ...errors import PrbenchError, UnknownNameError
 from .knobs import KNOBS, SIZES
 
 __all__ = ["SIZES", "SETS", "KNOBS", "GENERATOR_VERSION", "MANIFEST", "generate", "ensure_tree",
-           "tree_info", "tree_size", "knob_defaults", "default_workers"]
+           "current_tree", "tree_info", "tree_size", "knob_defaults", "default_workers"]
 
 log = logging.getLogger("prbench.synth")
 
@@ -286,10 +286,9 @@ def default_tree(size: str = "cpu", seed: int = 0, **knobs: float) -> Path:
     return data_home() / "synthetic" / tag / "benchmark_datasets"
 
 
-def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **knobs: float) -> Path:
-    """The synthetic tree under ``prbench.paths.data_home()/synthetic/<size>-seed<seed>/``,
-    generated on first use (and again when it was made by an older generator); returns its
-    ``benchmark_datasets`` folder."""
+def current_tree(size: str = "cpu", seed: int = 0, **knobs: float) -> Path | None:
+    """The ``benchmark_datasets`` folder of :func:`default_tree` when it holds a complete tree of
+    this generator, size, seed and knobs; None when :func:`ensure_tree` would (re)generate it."""
     seed = _check_size_seed(size, seed)
     full = _check_knobs(knobs)
     root = default_tree(size, seed, **knobs)
@@ -297,6 +296,19 @@ def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **kn
     if info and info.get("generator_version") == GENERATOR_VERSION and info.get("size") == size \
             and info.get("seed") == seed and info.get("knobs") == full:
         return root
+    return None
+
+
+def ensure_tree(size: str = "cpu", seed: int = 0, *, progress: bool = True, **knobs: float) -> Path:
+    """The synthetic tree under ``prbench.paths.data_home()/synthetic/<size>-seed<seed>/``,
+    generated on first use (and again when it was made by an older generator); returns its
+    ``benchmark_datasets`` folder."""
+    seed = _check_size_seed(size, seed)
+    full = _check_knobs(knobs)
+    root = current_tree(size, seed, **knobs)
+    if root is not None:
+        return root
+    root = default_tree(size, seed, **knobs)
     if root.exists():   # (a new tree: generate() says what it generates, once)
         log.info("the synthetic tree in %s is stale or incomplete; regenerating it", root)
     try:
