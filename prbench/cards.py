@@ -39,8 +39,8 @@ NOT_INHERITED = ("name", "aliases")
 PROFILE_META = ("summary", "description", "synthetic_size", "cpu_threads")
 
 #: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.cards import
-#: load_card`` is the path of the tests, of users' scripts and of prbench modules that are not to
-#: change now (data/, models.py, runner.py: models.py is part of the code version, so of the run ids).
+#: load_card`` is the path of the tests, of users' scripts and of some prbench modules (data/,
+#: models.py, runner.py), which move to prbench.catalog with the shims' removal (issue 25).
 _MOVED_TO_CATALOG = ("load_card", "profile_names")
 
 

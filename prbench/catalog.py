@@ -31,7 +31,7 @@ from .registry import Registry
 
 __all__ = [
     "Catalog", "CATALOG", "METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES", "PROFILES",
-    "REGISTRIES", "get_registry", "load_card", "rescan_cards", "profile", "profile_list", "profile_names",
+    "get_registry", "load_card", "rescan_cards", "profile", "profile_list", "profile_names",
     "card_folders", "profiles_file", "PRBENCH_BUILTINS",
 ]
 
@@ -197,7 +197,6 @@ MINERS = CATALOG.registries["miners"]
 DATASETS = CATALOG.registries["datasets"]
 TABLES = CATALOG.registries["tables"]
 PROFILES = CATALOG.registries["profiles"]
-REGISTRIES = CATALOG.registries
 
 get_registry = CATALOG.registry
 load_card = CATALOG.load_card

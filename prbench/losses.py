@@ -11,7 +11,7 @@ Which positive enters the hinge (reference §5):
   ``soe.py`` for all of its losses, and the PyTorch port's default;
 * ``positive="closest"``: ``d_p = min_i d(q, p_i)``, PointNetVLAD's and PCAN's TF code.
 
-Built-ins register in :data:`prbench.registry.LOSSES`; :func:`build_loss` also accepts any
+Built-ins register in :data:`prbench.catalog.LOSSES`; :func:`build_loss` also accepts any
 callable with the same signature, unregistered. Which tuples a loss sees (hard-negative mining) is
 :mod:`prbench.mining`'s business, not the loss's.
 """
@@ -24,10 +24,10 @@ import torch
 
 from .errors import PrbenchError
 from .catalog import LOSSES
-from .specs import keyword_parameters, resolve_call
+from .specs import resolve_call
 
 __all__ = [
-    "build_loss", "loss_parameters", "squared_distances", "best_positive_distance",
+    "build_loss", "squared_distances", "best_positive_distance",
     "TripletLoss", "LazyTripletLoss", "QuadrupletLoss", "LazyQuadrupletLoss", "HPHNQuadrupletLoss",
     "POSITIVE_CHOICES",
 ]
@@ -178,11 +178,6 @@ class HPHNQuadrupletLoss(_TupleLoss):
         d_hn = torch.minimum(squared_distances(q, neg).min(dim=1).values,
                              squared_distances(other, neg).min(dim=1).values)
         return torch.relu(self.margin + d_p - d_hn)
-
-
-def loss_parameters(name: str) -> list[str]:
-    """The parameters a registered loss accepts (its constructor's keyword arguments)."""
-    return keyword_parameters(LOSSES.get(name)) or []
 
 
 def build_loss(name_or_callable: str | LossFn, **params: Any) -> LossFn:

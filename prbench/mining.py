@@ -1,6 +1,6 @@
 """Hard-negative mining: which negatives a tuple gets, apart from the loss.
 
-Two miners, registered in :data:`prbench.registry.MINERS`:
+Two miners, registered in :data:`prbench.catalog.MINERS`:
 
 * ``latent_knn`` — the official schedule (reference §6, identical in PointNetVLAD, its PyTorch
   port, PCAN and SOE-Net; only the constants differ, and they live in the method cards). From epoch
@@ -26,9 +26,9 @@ import numpy as np
 from .data.tuples import negative_count, random_negatives
 from .errors import PrbenchError
 from .catalog import MINERS
-from .specs import keyword_parameters, resolve_call
+from .specs import resolve_call
 
-__all__ = ["RandomNegatives", "LatentKNNMiner", "build_miner", "miner_parameters", "hard_negatives"]
+__all__ = ["RandomNegatives", "LatentKNNMiner", "build_miner", "hard_negatives"]
 
 
 def hard_negatives(ts, i: int, query_descriptor: np.ndarray, cache: np.ndarray, sampled: int,
@@ -138,11 +138,6 @@ class LatentKNNMiner:
 
 MINERS.register("none", RandomNegatives, aliases=["random"])
 MINERS.register("latent_knn", LatentKNNMiner, aliases=["official"])
-
-
-def miner_parameters(name: str) -> list[str]:
-    """The parameters a registered miner takes."""
-    return keyword_parameters(MINERS.get(name)) or []
 
 
 def build_miner(name_or_obj: Any, **params: Any) -> Any:

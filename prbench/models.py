@@ -1,7 +1,7 @@
 """One model class for every method, built from a method card.
 
 ``PlaceRecognitionNet`` is backbone → [attention] → aggregator → head → L2 normalisation, each
-part a block from :data:`prbench.registry.BLOCKS` named in the card's ``model:`` section::
+part a block from :data:`prbench.catalog.BLOCKS` named in the card's ``model:`` section::
 
     model:
       num_points: 4096      # points per cloud the recipe feeds (the data pipeline's business)

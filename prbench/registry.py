@@ -33,9 +33,8 @@ __all__ = [
 
 #: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.registry import
 #: BLOCKS, LOSSES, ...`` is the public path of plugins (examples/plugin, docs/plugins.md) and of
-#: prbench's own modules whose source is part of the code version (nn/, losses.py, mining.py,
-#: models.py, weights.py: changing a byte of them changes every run id) or that are being changed
-#: elsewhere (data/, runner.py). Everything else imports them from prbench.catalog.
+#: some of prbench's own modules (nn/, losses.py, mining.py, models.py, weights.py, data/,
+#: runner.py), which move to prbench.catalog with the shims' removal (issue 25).
 _MOVED_TO_CATALOG = ("METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES")
 
 

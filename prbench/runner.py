@@ -235,14 +235,16 @@ class Runner:
 
     # -- planning -----------------------------------------------------------------------------
     def identity(self, exp: Experiment, card: Card | None = None) -> dict:
+        from .provenance import plugin_code
+
         card = card or exp.card()
         if exp.weights:
             return weights_identity(card.data, protocol=exp.protocol, profile=exp.profile,
-                                    weights_sha256=exp.weights_sha256)
+                                    weights_sha256=exp.weights_sha256, plugins=plugin_code(card))
         # a pending tree has no hash yet: an identity that matches no stored run
         data_hash = PENDING_DATA if getattr(self.source, "pending", False) else self.training_set(exp.protocol).data_hash
         return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=data_hash,
-                            seed=exp.seed, execution=execution(self.device))
+                            seed=exp.seed, execution=execution(self.device), plugins=plugin_code(card))
 
     def plan(self, exp: Experiment, *, time_steps: bool = False) -> Planned:
         """What running ``exp`` would do, with a training-time estimate: from the store's finished

@@ -10,9 +10,9 @@ A run folder holds what determines a result and what it produced::
     metrics/<set>.json       the protocol's result on that set (recall@1..25, @1%, per pair)
 
 The run id is a hash of what determines the result (the resolved card's model, loss and train
-sections, the profile, the training data hash, the seed and the code version), so ``prbench run``
-reuses a finished run and resumes an unfinished one, and cells shared between tables are trained
-once. Every file is written atomically; a metrics file exists only once it is complete, and a run is
+sections, the profile, the training data hash, the seed, the execution, prbench's numerics version
+and the code of the plugins the card uses), so ``prbench run`` reuses a finished run and resumes an
+unfinished one, and cells shared between tables are trained once. Every file is written atomically; a metrics file exists only once it is complete, and a run is
 "trained" only once the engine has returned. Two processes on one store take a lock per run
 (``fcntl.flock``, or with ``PRBENCH_LOCK=file`` an O_EXCL owner file: :mod:`prbench._filelock`), so
 no run is trained twice at the same time.
@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import functools
-import hashlib
 import json
 import logging
 import os
@@ -44,45 +42,34 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("prbench.store")
 
-#: the parts of the package whose source does NOT decide a trained result (the CLI, planning,
-#: the launchers, tables, the store itself, card discovery, progress bars, the synthetic generator, whose output
-#: the data hash covers, the TensorFlow import, whose output the weights hash covers, and the
-#: continuation of a shorter run, which re-keys a checkpoint and takes no step); every
-#: other module, including one added or moved later, is part of the code version (and so of the
-#: run ids)
-NOT_RESULT_CODE = ("__init__.py", "cli.py", "commands", "runner.py", "store.py", "tables.py", "regress.py",
-                   "paths.py", "plugins.py", "registry.py", "cards.py", "catalog.py", "errors.py", "atomic.py",
-                   "launch.py", "_jobs.py", "_slurm.py", "_filelock.py",
-                   "progress.py", "tfbundle", "tfimport.py", "data/__init__.py", "data/sources.py", "data/synthetic",
-                   "train/continuation.py", "train/objective.py", "numerics.py", "_cards")
+#: The version of prbench's numbers. Bump it with any change that can alter a trained weight, a
+#: loss value, a descriptor or a recall (a block, a loss, a miner, the engine's order of work, the
+#: sets' construction, the evaluation): every stored run is then re-keyed, as a run made by the
+#: code before must not pass for one of the code after. Guarded by golden digests
+#: (tests/test_golden_digests.py: every built-in method and loss trained a few steps at the smoke
+#: size from a fixed seed, its weights, descriptors and recall hashed and compared with
+#: tests/golden/digests.json), so a change of a number cannot land without the bump, and a
+#: refactor that keeps every digest (a rename, a docstring, a moved function) keeps every stored
+#: run. Plugins' code enters the identity of the runs that use it instead
+#: (:func:`prbench.provenance.plugin_code`).
+NUMERICS_VERSION = 1
 
 
-def result_code_files() -> list[Path]:
-    """The source files the code version hashes: the package minus :data:`NOT_RESULT_CODE`."""
-    pkg = Path(__file__).resolve().parent
-    out = []
-    for f in sorted(pkg.rglob("*.py")):
-        rel = f.relative_to(pkg).as_posix()
-        if not any(rel == x or rel.startswith(x + "/") for x in NOT_RESULT_CODE):
-            out.append(f)
-    return out
+def code_identity() -> str:
+    """prbench's part of a run identity: its numerics version (not its release, not its bytes)."""
+    return f"numerics {NUMERICS_VERSION}"
+
+
+def code_version() -> str:
+    """``<release>+numerics<N>``: what the tables' captions, CSVs and the regression reference say
+    made them."""
+    return f"{__version__}+numerics{NUMERICS_VERSION}"
+
 
 STATUS_TRAINING = "training"
 STATUS_TRAINED = "trained"
 #: a run that evaluates given weights (prbench run --weights): never trained
 STATUS_WEIGHTS = "weights"
-
-
-@functools.lru_cache(maxsize=1)
-def code_version() -> str:
-    """``<version>+<hash of the result-determining source files>``, computed once per process: the
-    code a process runs is what it imported, even if the files change under it meanwhile."""
-    pkg = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for f in result_code_files():
-        h.update(f.relative_to(pkg).as_posix().encode())
-        h.update(f.read_bytes())
-    return f"{__version__}+{h.hexdigest()[:10]}"
 
 
 def environment(device: str | None = None) -> dict:
@@ -162,10 +149,11 @@ def describe_run_execution(run) -> str:
 
 
 def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_hash: str, seed: int,
-                 code: str | None = None, execution: dict | None = None) -> dict:
+                 code: str | None = None, execution: dict | None = None, plugins: dict | None = None) -> dict:
     """What determines a trained result; its hash is the run id. The card's name, aliases and
     title are not part of it: two cards that resolve to the same configuration share a run.
-    ``execution``: :func:`execution` of the process that trains it."""
+    ``execution``: :func:`execution` of the process that trains it; ``plugins``: the code of the
+    plugins the card's model, loss and miner come from (:func:`prbench.provenance.plugin_code`)."""
     ident = {
         "model": card_data.get("model"),
         "loss": card_data.get("loss"),
@@ -174,24 +162,29 @@ def run_identity(card_data: dict, *, protocol: str, profile: str | None, data_ha
         "profile": profile,
         "data_hash": data_hash,
         "seed": int(seed),
-        "code_version": code or code_version(),
+        "code_version": code or code_identity(),
     }
     if execution is not None:
         ident["execution"] = dict(execution)
+    if plugins:
+        ident["plugins"] = dict(plugins)
     return ident
 
 
 def weights_identity(card_data: dict, *, protocol: str, profile: str | None, weights_sha256: str,
-                     code: str | None = None) -> dict:
+                     code: str | None = None, plugins: dict | None = None) -> dict:
     """What determines the result of evaluating given weights: the weights (their file's SHA-256),
     the model they are built into, the profile and the code; no training data, loss or seed."""
-    return {
+    ident = {
         "weights": weights_sha256,
         "model": card_data.get("model"),
         "protocol": protocol,
         "profile": profile,
-        "code_version": code or code_version(),
+        "code_version": code or code_identity(),
     }
+    if plugins:
+        ident["plugins"] = dict(plugins)
+    return ident
 
 
 def run_id_of(identity: dict) -> str:
@@ -316,10 +309,6 @@ class RunFolder:
             log.info("removed %d temporary file%s left by an interrupted process in %s", len(gone),
                      "s" if len(gone) != 1 else "", self.path)
         return gone
-
-
-#: the name of earlier versions
-Run = RunFolder
 
 
 class RunStore:

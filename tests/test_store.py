@@ -26,34 +26,29 @@ def test_run_id_depends_on_what_determines_the_result_only():
     assert len(base) == 12
 
 
-def test_the_code_version_covers_every_module_that_decides_a_result():
-    """A module moved or added later is in the hash unless it is excluded by name (the CLI,
-    planning, tables ...): the training package, the blocks and the weights are in it."""
-    from pathlib import Path
+def test_the_code_in_an_identity_is_the_numerics_version_not_the_bytes():
+    """prbench's code enters a run id as its declared numerics version (guarded by
+    tests/test_golden_digests.py), so a refactor keeps every stored run; a bump re-keys them."""
+    import prbench.store as store
 
-    import prbench
-    from prbench.store import result_code_files
+    def current():
+        return run_identity(CARD, protocol="baseline", profile="smoke", data_hash="abc", seed=0)
 
-    pkg = Path(prbench.__file__).resolve().parent
-    files = {f.relative_to(pkg).as_posix() for f in result_code_files()}
-    # the training package but its continuation of shorter runs, which takes no step
-    # (tests/test_extend.py shows the continued run is the run from scratch, bit for bit), and the
-    # loss-ratio measurement, which reads a trained run; numerics.py is out too: what it does to
-    # the kernels is in the identity as the kernel probe (prbench.store.execution)
-    outside = {"train/continuation.py", "train/objective.py"}
-    assert {f.relative_to(pkg).as_posix() for f in (pkg / "train").glob("*.py")} - outside <= files
-    assert not (outside | {"numerics.py"}) & files
-    assert {"models.py", "losses.py", "evaluate.py", "embed.py", "weights.py", "nn/layers.py",
-            "data/tuples.py", "data/queries.py", "data/layout.py", "data/files.py", "data/runs.py",
-            "data/validate.py", "data/neighbours.py", "data/sets.py", "data/official.py", "data/build.py",
-            "data/prepare.py"} <= files
-    assert not any(f.startswith(("commands/", "data/synthetic/", "tfbundle/")) for f in files)
-    assert not files & {"cli.py", "tables.py", "runner.py", "store.py", "tfimport.py", "progress.py", "launch.py",
-                         "_jobs.py", "_slurm.py"}
+    before = run_id_of(current())
+    assert current()["code_version"] == f"numerics {store.NUMERICS_VERSION}" == store.code_identity()
+    old = store.NUMERICS_VERSION
+    try:
+        store.NUMERICS_VERSION = old + 1
+        assert run_id_of(current()) != before
+    finally:
+        store.NUMERICS_VERSION = old
+    assert run_id_of(current()) == before
 
 
-def test_code_version_names_the_package_version():
-    assert code_version().startswith("0.1.0+") and code_version() == code_version()
+def test_code_version_names_the_release_and_the_numerics_version():
+    from prbench.store import NUMERICS_VERSION
+
+    assert code_version() == f"0.1.0+numerics{NUMERICS_VERSION}"
 
 
 def test_open_reuses_a_run_under_another_method_name(tmp_path):

@@ -14,7 +14,7 @@ from ..launch import add_launcher_arguments
 
 HELP = "train (or reuse) methods, evaluate them on datasets, print AR@1% and AR@1"
 DESCRIPTION = """Train each method on the protocol's training sets, or reuse the finished run with the
-same resolved card, data and code version (an unfinished one resumes from its last checkpoint);
+same resolved card, data, execution and numerics version (an unfinished one resumes from its last checkpoint);
 embed the evaluation sets, evaluate with the PointNetVLAD protocol, store everything under
 results/runs/ and print AR@1% and AR@1 per dataset with their mean (and the spread over seeds).
 

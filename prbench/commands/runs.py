@@ -8,7 +8,7 @@ HELP = "list the stored runs (status, metrics, size) and remove stale ones"
 DESCRIPTION = """List the runs under results/runs/: method, protocol, profile, seed, status, where
 the weights come from (trained here, or given to prbench run --weights: the TensorFlow checkpoint
 or run they were imported from), the AR@1% of each evaluated set, size, and whether the run is
-stale (made by another code version: prbench run will not reuse it); a run that a job of
+stale (made by another numerics version of prbench: prbench run will not reuse it); a run that a job of
 --launcher slurm will train is "queued" or "training now", with the job id.
 
 examples:
@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", default=None, metavar="DIR", help="results folder (default: results/)")
     p.add_argument("--method", default=None, help="only runs of this method")
     p.add_argument("--prune", action="store_true",
-                   help="remove stale runs (another code version) and runs that are not trained and not in use")
+                   help="remove stale runs (another numerics version) and runs that are not trained and not in use")
     p.add_argument("--remove", nargs="+", default=[], metavar="RUN_ID", help="remove these runs")
     p.add_argument("--yes", action="store_true", help="really remove (without it, only say what would go)")
     p.add_argument("--show", default=None, metavar="RUN_ID",
@@ -69,6 +69,7 @@ def _show(store, r, results: str | None) -> int:
     from tabulate import tabulate
 
     from ..numerics import describe
+    from ..provenance import describe as plugin_describe
     from ..store import describe_run_execution
 
     m = r.manifest
@@ -83,6 +84,7 @@ def _show(store, r, results: str | None) -> int:
              ("made on", describe_run_execution(r)),
              ("numerics", describe((m.get("environment") or {}).get("numerics"))),
              ("code", ident.get("code_version")),
+             ("plugin code", plugin_describe(ident.get("plugins"))),
              ("overrides", " ".join(m.get("overrides") or []) or "–"), ("data", m.get("data")),
              ("steps", steps), ("train seconds", m.get("train_seconds"))]
     if r.given_weights:
@@ -143,11 +145,11 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import METHODS
     from ..errors import UnknownNameError
     from ..paths import default_results_dir
-    from ..store import RunStore, code_version, describe_run_execution
+    from ..store import RunStore, code_identity, describe_run_execution
 
     store = RunStore(args.results or default_results_dir())
     method = METHODS.canonical(args.method) if args.method else None
-    current = code_version()
+    current = code_identity()
     runs = [r for r in store.runs() if method is None or r.method == method]
     by_id = {r.run_id: r for r in store.runs()}
     for rid in args.remove:

@@ -122,7 +122,7 @@ def training_set(data_root=None, protocol: str = "baseline", *, synthetic: bool 
     The tree is validated every time (cheap: sizes and CSVs; the points of each unchanged tree are
     read once). The tuples are cached under ``cache_dir`` (default ``data_home()/"prepared"``) in a
     file keyed by a hash of every input (the CSV bytes, the resolved cards, the protocol and the
-    code version), so a changed tree is never served stale tuples.
+    prbench and format versions), so a changed tree is never served stale tuples.
     """
     from .sources import protocol as get_protocol
 

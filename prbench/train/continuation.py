@@ -2,8 +2,8 @@
 learning rate is scheduled per epoch, the batch-norm decay and the mining per step), so the
 newest checkpoint of a run with fewer epochs and otherwise the same card is a checkpoint of the
 longer run, once re-keyed to its card. tests/test_extend.py trains both ways and compares the
-weights, the optimiser state and every epoch's loss bit for bit. Not part of the code version
-(prbench.store.NOT_RESULT_CODE): it writes no step, only which card a checkpoint belongs to."""
+weights, the optimiser state and every epoch's loss bit for bit. It writes no step, only which
+card a checkpoint belongs to."""
 
 from __future__ import annotations
 

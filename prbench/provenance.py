@@ -1,0 +1,124 @@
+"""The code a run's numbers come from, as its identity records it.
+
+prbench's own code enters a run identity as a declared version (:data:`prbench.store.NUMERICS_VERSION`,
+guarded by golden digests), not as the bytes of its files. A plugin cannot be asked to keep
+digests, so its code enters by content: :func:`plugin_code` finds every package outside prbench
+that a card's model (its blocks, or its own ``model.class``), loss and miner come from, and records
+its distribution (name and version, where it is installed as one) and a hash of its Python source.
+Editing a plugin's block or loss gives its runs a new identity; a run of built-ins records nothing
+here, so an installed plugin never re-keys the runs that do not use it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import os
+import sys
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+#: top-level packages whose code is prbench's or the platform's (covered by the numerics version
+#: and the execution record), never recorded as a plugin
+NOT_PLUGINS = frozenset({"prbench", "torch", "builtins", "numpy", "functools"})
+
+
+def _target(spec: Any, registry) -> Any:
+    """What a loss or miner spec builds: the registered object, or the object given in its place."""
+    name = getattr(spec, "name", None)
+    return registry.get(name) if isinstance(name, str) else spec
+
+
+_PACKAGES: dict[str, frozenset[str]] = {}
+
+
+def _packages_of(card) -> frozenset[str]:
+    """The top-level packages outside prbench that define the card's network modules, its loss and
+    its miner; found once per process and card (model, loss and train sections)."""
+    key = json.dumps({k: card.data.get(k) for k in ("model", "loss", "train")}, sort_keys=True, default=str)
+    if key not in _PACKAGES:
+        import torch
+
+        from .catalog import LOSSES, MINERS
+        from .models import build_model
+        from .train import loss_spec, miner_spec
+
+        with torch.device("meta"):           # no memory, no initialisation
+            model = build_model(card.data, None)
+        mods = {type(m).__module__ for m in model.modules()}
+        for obj in (_target(loss_spec(card), LOSSES), _target(miner_spec(card), MINERS)):
+            mods.add(getattr(obj, "__module__", None) or type(obj).__module__)
+        _PACKAGES[key] = frozenset(m.split(".")[0] for m in mods if m) - NOT_PLUGINS
+    return _PACKAGES[key]
+
+
+def _sources(top: str) -> list[tuple[str, Path]]:
+    """Every Python file of the package (or the single module) ``top``, with its relative name."""
+    mod = sys.modules.get(top)
+    try:
+        spec = getattr(mod, "__spec__", None) or importlib.util.find_spec(top)
+    except (ImportError, ValueError):    # e.g. __main__ of a script has no spec
+        spec = None
+    if spec is not None and spec.submodule_search_locations:
+        return sorted((f.relative_to(loc).as_posix(), f)
+                      for loc in spec.submodule_search_locations for f in Path(loc).rglob("*.py"))
+    origin = getattr(spec, "origin", None) or getattr(mod, "__file__", None)
+    return [(Path(origin).name, Path(origin))] if origin and os.path.isfile(origin) else []
+
+
+@lru_cache(maxsize=None)
+def package_record(top: str) -> dict:
+    """A package's part of an identity: its distribution and the SHA-256 of its Python files (their
+    relative paths and bytes), read once per process, as close as can be to the code it imported."""
+    files = _sources(top)
+    h = hashlib.sha256()
+    for rel, path in files:
+        try:
+            data = path.read_bytes()
+        except OSError:
+            data = b"<unreadable>"
+        h.update(rel.encode() + b"\0" + data + b"\0")
+    out = {"source": h.hexdigest()[:16] if files else "not found"}
+    dist = _distribution(top)
+    if dist:
+        out["distribution"] = dist
+    return out
+
+
+def _distribution(top: str) -> str | None:
+    """``name version`` of the installed distribution that holds ``top``: from its file list, or,
+    for an editable install (which lists no package), from its prbench entry points."""
+    from importlib import metadata
+
+    try:
+        names = list(metadata.packages_distributions().get(top) or [])
+        names += [d.metadata["Name"] for d in metadata.distributions()
+                  if any(ep.group.startswith("prbench") and ep.value.split(":")[0].split(".")[0] == top
+                         for ep in d.entry_points)]
+    except Exception:                    # a broken environment: the source hash still counts
+        names = []
+    for name in names:
+        try:
+            return f"{name} {metadata.version(name)}"
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def plugin_code(card) -> dict[str, dict]:
+    """``{package: package_record(package)}`` for every package outside prbench that the card's
+    model, loss and miner come from; empty for a card of built-ins."""
+    return {top: package_record(top) for top in sorted(_packages_of(card))}
+
+
+def describe(plugins: dict | None) -> str:
+    """The plugin code of an identity in words (``prbench runs --show``)."""
+    if not plugins:
+        return "none"
+    return "; ".join(f"{top} ({rec.get('distribution') or 'not an installed distribution'}, source "
+                     f"{rec.get('source')})" for top, rec in sorted(plugins.items()))
+
+
+__all__ = ["NOT_PLUGINS", "plugin_code", "package_record", "describe"]
