@@ -84,7 +84,8 @@ def _show(store, r, results: str | None) -> int:
              ("made on", describe_run_execution(r)),
              ("numerics", describe((m.get("environment") or {}).get("numerics"))),
              ("code", ident.get("code_version")),
-             ("plugin code", plugin_describe(ident.get("plugins"))),
+             ("plugin code", plugin_describe(ident.get("plugins"))
+              if str(ident.get("code_version", "")).startswith("numerics") else "not recorded (older run)"),
              ("overrides", " ".join(m.get("overrides") or []) or "–"), ("data", m.get("data")),
              ("steps", steps), ("train seconds", m.get("train_seconds"))]
     if r.given_weights:
