@@ -38,15 +38,19 @@ NOT_INHERITED = ("name", "aliases")
 #: top-level keys of a profile that describe it rather than override the card
 PROFILE_META = ("summary", "description", "synthetic_size", "cpu_threads")
 
-#: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.cards import
-#: load_card`` is the path of the tests, of users' scripts and of some prbench modules (data/,
-#: models.py, runner.py), which move to prbench.catalog with the shims' removal (issue 25).
+#: Moved to :mod:`prbench.catalog`: ``from prbench.cards import load_card``, the path of scripts
+#: written for earlier versions, still works for this release with a DeprecationWarning that
+#: names the new path; nothing in prbench uses it.
 _MOVED_TO_CATALOG = ("load_card", "profile_names")
 
 
 def __getattr__(name: str) -> Any:
     if name in _MOVED_TO_CATALOG:
-        from . import catalog  # a re-export for the old path (above), resolved on first use
+        import warnings
+
+        warnings.warn(f"prbench.cards.{name} moved to prbench.catalog.{name}: import it from there "
+                      f"(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
+        from . import catalog  # resolved on first use: the catalog imports this module
 
         return getattr(catalog, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

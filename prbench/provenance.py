@@ -34,9 +34,10 @@ def _target(spec: Any, registry) -> Any:
 _PACKAGES: dict[str, frozenset[str]] = {}
 
 
-def _packages_of(card) -> frozenset[str]:
+def _packages_of(card, loss: Any = None, miner: Any = None) -> frozenset[str]:
     """The top-level packages outside prbench that define the card's network modules, its loss and
-    its miner; found once per process and card (model, loss and train sections)."""
+    its miner (``loss``/``miner``: the calls they were resolved to, else resolved here); found once
+    per process and card (model, loss and train sections)."""
     key = json.dumps({k: card.data.get(k) for k in ("model", "loss", "train")}, sort_keys=True, default=str)
     if key not in _PACKAGES:
         import torch
@@ -48,7 +49,9 @@ def _packages_of(card) -> frozenset[str]:
         with torch.device("meta"):           # no memory, no initialisation
             model = build_model(card.data, None)
         mods = {type(m).__module__ for m in model.modules()}
-        for obj in (_target(loss_spec(card), LOSSES), _target(miner_spec(card), MINERS)):
+        loss = loss if loss is not None else loss_spec(card)
+        miner = miner if miner is not None else miner_spec(card)
+        for obj in (_target(loss, LOSSES), _target(miner, MINERS)):
             mods.add(getattr(obj, "__module__", None) or type(obj).__module__)
         _PACKAGES[key] = frozenset(m.split(".")[0] for m in mods if m) - NOT_PLUGINS
     return _PACKAGES[key]
@@ -107,10 +110,11 @@ def _distribution(top: str) -> str | None:
     return None
 
 
-def plugin_code(card) -> dict[str, dict]:
+def plugin_code(card, loss: Any = None, miner: Any = None) -> dict[str, dict]:
     """``{package: package_record(package)}`` for every package outside prbench that the card's
-    model, loss and miner come from; empty for a card of built-ins."""
-    return {top: package_record(top) for top in sorted(_packages_of(card))}
+    model, loss and miner come from (``loss``, ``miner``: as :func:`prbench.runner.experiment`
+    resolved them); empty for a card of built-ins."""
+    return {top: package_record(top) for top in sorted(_packages_of(card, loss, miner))}
 
 
 def describe(plugins: dict | None) -> str:

@@ -31,16 +31,17 @@ __all__ = [
     "natural_key",
 ]
 
-#: Moved to :mod:`prbench.catalog` and still importable from here: ``from prbench.registry import
-#: BLOCKS, LOSSES, ...`` is the public path of plugins (examples/plugin, docs/plugins.md) and of
-#: some of prbench's own modules (nn/, losses.py, mining.py, models.py, weights.py, data/,
-#: runner.py), which move to prbench.catalog with the shims' removal (issue 25).
+#: Moved to :mod:`prbench.catalog`: ``from prbench.registry import BLOCKS, LOSSES, ...``, the path
+#: of plugins written for earlier versions, still works for this release with a DeprecationWarning
+#: that names the new path; nothing in prbench uses it.
 _MOVED_TO_CATALOG = ("METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES")
 
 
 def __getattr__(name: str) -> Any:
     if name in _MOVED_TO_CATALOG:
-        from . import catalog  # a re-export for the old path (above), resolved on first use
+        warnings.warn(f"prbench.registry.{name} moved to prbench.catalog.{name}: import it from there "
+                      f"(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
+        from . import catalog  # resolved on first use: the catalog imports this module
 
         return getattr(catalog, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -63,6 +63,7 @@ class Experiment:
     # it trains with, checked against the loss's signature (not part of equality: derived)
     resolved: Card | None = field(default=None, compare=False, repr=False)
     loss: CallSpec | None = field(default=None, compare=False, repr=False)
+    miner: Any = field(default=None, compare=False, repr=False)
 
     def card(self) -> Card:
         """The resolved card (resolved on first use for an Experiment made without experiment())."""
@@ -96,14 +97,16 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     if weights is not None:
         extra = _weights_fields(method, weights, profile)
         seed = 0
-    from .train import check_card, loss_spec
+    from .train import check_card, loss_spec, miner_spec
 
     card = load_card("methods", method, profile=profile, overrides=[*ovs, *extra.get("widths", ())])
-    spec = loss_spec(card)   # unknown keys, wrong types, unknown profile or loss: fail now
+    # the loss and the miner resolved once (unknown keys, wrong types, an unknown loss fail now),
+    # then carried as values: the engine builds them as they are
+    spec, miner = loss_spec(card), miner_spec(card)
     if weights is None:
-        check_card(card)     # every recipe, loss and miner value in range, before data or a run folder
+        check_card(card, spec, miner)   # every recipe, loss and miner value in range, before any data
     _check_model(card)
-    return Experiment(method, proto, profile, tuple(ovs), int(seed), **extra, resolved=card, loss=spec)
+    return Experiment(method, proto, profile, tuple(ovs), int(seed), **extra, resolved=card, loss=spec, miner=miner)
 
 
 def _weights_fields(method: str, path: str, profile: str) -> dict:
@@ -184,14 +187,14 @@ class Runner:
 
     def training_set(self, protocol: str):
         if protocol not in self._training:
-            from .data.queries import training_set
+            from .data.prepare import training_set
 
             self._training[protocol] = training_set(self.source, protocol, **self._set_options())
         return self._training[protocol]
 
     def validation_set(self, protocol: str):
         if protocol not in self._validation:
-            from .data.queries import validation_set
+            from .data.prepare import validation_set
 
             try:
                 vs = validation_set(self.source, protocol, **self._set_options())
@@ -203,7 +206,7 @@ class Runner:
 
     def evaluation_set(self, dataset: str):
         if dataset not in self._evaluation:
-            from .data.queries import evaluation_set
+            from .data.prepare import evaluation_set
 
             self._evaluation[dataset] = evaluation_set(self.source, dataset, **self._set_options())
         return self._evaluation[dataset]
@@ -240,11 +243,12 @@ class Runner:
         card = card or exp.card()
         if exp.weights:
             return weights_identity(card.data, protocol=exp.protocol, profile=exp.profile,
-                                    weights_sha256=exp.weights_sha256, plugins=plugin_code(card))
+                                    weights_sha256=exp.weights_sha256, plugins=plugin_code(card, exp.loss, exp.miner))
         # a pending tree has no hash yet: an identity that matches no stored run
         data_hash = PENDING_DATA if getattr(self.source, "pending", False) else self.training_set(exp.protocol).data_hash
         return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=data_hash,
-                            seed=exp.seed, execution=execution(self.device), plugins=plugin_code(card))
+                            seed=exp.seed, execution=execution(self.device),
+                            plugins=plugin_code(card, exp.loss, exp.miner))
 
     def plan(self, exp: Experiment, *, time_steps: bool = False) -> Planned:
         """What running ``exp`` would do, with a training-time estimate: from the store's finished
@@ -486,7 +490,8 @@ class Runner:
             result = train(card, self.training_set(exp.protocol), self.source.root, run.path,
                            validation_set=self.validation_set(exp.protocol), device=self.device,
                            seed=exp.seed, resume=resume, progress=self.progress,
-                           checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps)
+                           checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps,
+                           loss=exp.loss, miner=exp.miner)   # resolved once, by experiment()
         except PrbenchError as e:      # e.g. a full disk: say what the run folder holds now
             self._discard_unstarted(run)
             saved = run.checkpoint_steps()
@@ -574,8 +579,8 @@ class Runner:
 
     def evaluate_fit(self, run: RunFolder, exp: Experiment) -> dict:
         """Metrics of a trained run on the places it was trained on
-        (:func:`prbench.data.queries.training_places_set`), stored in the run's metrics."""
-        from .data.queries import training_places_set
+        (:func:`prbench.data.build.training_places_set`), stored in the run's metrics."""
+        from .data.build import training_places_set
 
         with self.store.lock(run):
             es = training_places_set(self.training_set(exp.protocol))
@@ -615,7 +620,7 @@ class Runner:
         """:meth:`evaluate_untrained` on the places ``exp`` trains on (the untrained side of
         :meth:`evaluate_fit`): what the fit would be if training did nothing. ``prbench regress``
         fails a cell whose fit does not rise above it (:data:`prbench.regress.MIN_FIT_GAIN`)."""
-        from .data.queries import training_places_set
+        from .data.build import training_places_set
 
         with self.store.lock(run):
             return self._untrained_on(run, exp, training_places_set(self.training_set(exp.protocol)))

@@ -3,7 +3,7 @@
 ``build_tree(path)`` writes ``path/benchmark_datasets`` with 45 Oxford runs (the 23 official test
 runs by their real names, 22 more with real-looking names placed so that the official scripts'
 positional selection picks the same runs) and 5 runs of each in-house set, using
-``prbench.data.layout.write_bin`` / ``write_locations``. Coordinates are real-looking (UTM for
+``prbench.data.files.write_bin`` / ``write_locations``. Coordinates are real-looking (UTM for
 Oxford, the in-house local frame) along short routes that cross the official test boxes, so every
 set has training rows, validation rows, database rows and queries. Run 0 of Oxford lies on whole
 metres, 10.0 m apart: positives at exactly the radius.
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from prbench.data.layout import write_bin, write_locations
+from prbench.data.files import write_bin, write_locations
 
 CHECKOUT = Path(__file__).resolve().parents[1]
 _OXFORD_CARD = yaml.safe_load((CHECKOUT / "datasets" / "oxford.yaml").read_text())

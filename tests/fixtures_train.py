@@ -8,14 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prbench.data.layout import write_bin
+from prbench.data.files import write_bin
 
 
 def hand_set(coords, files=None, positive_radius=10.0, negative_radius=50.0, data_hash="hand"):
-    """A :class:`prbench.data.queries.TrainingSet` over hand-placed ``[northing, easting]`` rows,
+    """A :class:`prbench.data.sets.TrainingSet` over hand-placed ``[northing, easting]`` rows,
     built by the same code as the protocol's (sklearn KD-tree radii: positives within 10 m,
     negatives beyond 50 m)."""
-    from prbench.data.queries import TrainingSet, training_tuples
+    from prbench.data.sets import TrainingSet
+    from prbench.data.neighbours import training_tuples
 
     coords = np.asarray(coords, dtype=np.float64).reshape(-1, 2)
     if files is None:
@@ -60,8 +61,9 @@ def street_world(root: Path, *, runs: int = 4, length: float = 300.0, spacing: f
     of its points random (traffic, pedestrians: new at every visit). Rows at x >= ``test_from`` are
     the test region. Returns the TrainingSet of the other rows and the EvaluationSet (database:
     every row of a run; queries: its test-region rows; true neighbours within 25 m), both built by
-    prbench.data.queries' own functions."""
-    from prbench.data.queries import EvaluationSet, evaluation_neighbours
+    prbench.data's own functions."""
+    from prbench.data.sets import EvaluationSet
+    from prbench.data.neighbours import evaluation_neighbours
 
     rng = np.random.default_rng(seed)
     n_obj = int(length / 2)

@@ -1,11 +1,11 @@
 """Golden digests of prbench's numbers, the guard of ``prbench.store.NUMERICS_VERSION``.
 
-Every built-in method, and the first method with each other built-in loss, is trained a few steps
-at the smoke profile from seed 0 on the synthetic smoke tree (one thread, the portable numerics,
-so that any x86-64 machine with AVX2 computes the same bits), then embeds and evaluates the
-synth-oxford evaluation set. A cell's digest is the SHA-256 of its weights and running statistics,
-its descriptors and its recall@N; the ``data`` digest is of the training and evaluation sets
-themselves. ``tests/test_golden_digests.py`` compares them with ``tests/golden/digests.json``.
+Every built-in method is trained a few steps at the smoke profile from seed 0 on the synthetic
+smoke tree (one thread, the portable numerics, so that any x86-64 machine with AVX2 computes the
+same bits), then embeds and evaluates the synth-oxford evaluation set; PointNetVLAD is also
+trained with each other built-in loss. A method cell's digest is the SHA-256 of its weights and
+running statistics, its descriptors and its recall@N (a loss cell's: of its weights, which is
+where a loss acts); the ``data`` digest is of the training and evaluation sets themselves. ``tests/test_golden_digests.py`` compares them with ``tests/golden/digests.json``.
 
 When a change alters a number on purpose, bump ``NUMERICS_VERSION`` and record the new digests::
 
@@ -60,13 +60,13 @@ def built_in(kind: str) -> list[str]:
 
 
 def cells() -> list[tuple[str, str, tuple[str, ...]]]:
-    """(cell, method, overrides): every built-in method with its card's loss, and the first
-    built-in method with every other built-in loss."""
+    """(cell, method, overrides): every built-in method with its card's loss, and PointNetVLAD (the
+    cheapest to train) with every other built-in loss."""
     from prbench.catalog import load_card
 
     methods = built_in("methods")
     out = [(m, m, ()) for m in methods]
-    base = methods[0]
+    base = "pn_vlad" if "pn_vlad" in methods else methods[0]
     own = load_card("methods", base, profile="smoke").data["loss"]["name"]
     out += [(f"{base}+{loss}", base, (f"loss.name={loss}",)) for loss in built_in("losses") if loss != own]
     return out
@@ -102,12 +102,13 @@ def compute(root: Path) -> dict:
         card = load_card("methods", method, profile="smoke", overrides=list(overrides))
         with tempfile.TemporaryDirectory() as d:
             result = train(card, ts, root, d, seed=0, max_steps=STEPS, progress=False, device="cpu")
-        metrics, desc, _ = runner._measure(result.model, card, es)
         h = hashlib.sha256()
         for name, t in sorted(result.model.state_dict().items()):
             h.update(name.encode() + t.detach().cpu().contiguous().numpy().tobytes())
-        h.update(desc.tobytes())
-        h.update(json.dumps(metrics["recall_at_n"]).encode())
+        if not overrides:               # a method cell: its descriptors and recall too
+            metrics, desc, _ = runner._measure(result.model, card, es)
+            h.update(desc.tobytes())
+            h.update(json.dumps(metrics["recall_at_n"]).encode())
         out[cell] = h.hexdigest()[:16]
     return out
 

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from fixtures_data import OXFORD_RUNS, OXFORD_TEST_RUNS, build_tree, replace_bytes
-from prbench.data.layout import (BIN_BYTES, find_data_root, read_bin, read_locations, validate_tree,
-                                 write_bin, write_locations)
+from prbench.data.files import BIN_BYTES, read_bin, read_locations, write_bin, write_locations
+from prbench.data.runs import find_data_root
+from prbench.data.validate import validate_tree
 from prbench.errors import DataError, PrbenchError
 
 RUN = OXFORD_TEST_RUNS[0]
@@ -389,7 +390,9 @@ def test_every_bad_input_through_the_cli(mutate, benchmark_copy, prbench_home, t
     assert not out.exists()
 
 
+@pytest.mark.filterwarnings("ignore:prbench.data.layout is deprecated:DeprecationWarning")
 def test_the_layout_import_path_re_exports_files_runs_and_validate():
+    """The deprecated path still serves every name, for one release (tests/test_registry.py: its warning)."""
     from prbench.data import files, layout, runs, validate
 
     for name in layout.__all__:

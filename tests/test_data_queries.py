@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from fixtures_data import OXFORD_TEST_RUNS, replace_bytes
-from prbench.data.queries import (EvaluationSet, TrainingSet, evaluation_neighbours, evaluation_set, in_test_region,
-                                  load_prepared, training_set, training_tuples, validation_set,
-                                  write_official_training)
+from prbench.data.sets import EvaluationSet, TrainingSet, load_prepared
+from prbench.data.neighbours import evaluation_neighbours, in_test_region, training_tuples
+from prbench.data.prepare import evaluation_set, training_set, validation_set
+from prbench.data.official import write_official_training
 from prbench.errors import PrbenchError
 
 P1 = [5735712.768124, 620084.402381]
@@ -211,7 +212,7 @@ def test_synthetic_names_need_a_twin(benchmark_root):
     from prbench.data.sources import dataset_names
 
     assert dataset_names("oxford,us,RA", synthetic=False) == ["oxford", "university", "residential"]
-    from prbench.registry import DATASETS
+    from prbench.catalog import DATASETS
 
     if "synth-oxford" not in DATASETS:
         pytest.skip("the synthetic cards (datasets/synth-*.yaml) are not in this checkout yet")
@@ -243,7 +244,9 @@ def test_resolve_source(benchmark_root, monkeypatch):
         resolve_source(synthetic=True, size="huge")
 
 
+@pytest.mark.filterwarnings("ignore:prbench.data.queries is deprecated:DeprecationWarning")
 def test_the_queries_import_path_re_exports_the_data_modules():
+    """The deprecated path still serves every name, for one release (tests/test_registry.py: its warning)."""
     from prbench.data import build, neighbours, official, prepare, queries, sets
 
     for name in queries.__all__:

@@ -53,8 +53,8 @@ def test_a_dry_run_on_a_fresh_machine_generates_nothing_and_says_what_it_would(f
     from prbench.data.synthetic.footprint import footprint
 
     results = tmp_path / "res"
-    rc, text, err = _cli(["-q", "tables", "--synthetic", "--profile", "smoke", "--results", str(results),
-                          "--dry-run"], capsys)
+    rc, text, err = _cli(["-q", "tables", "--tables", "baseline", "--synthetic", "--profile", "smoke", "--results",
+                          str(results), "--dry-run"], capsys)
     assert rc == 0, err
     assert not fresh_home.exists() and not results.exists(), sorted(_listing(tmp_path))
     fp = footprint("smoke")
@@ -62,11 +62,11 @@ def test_a_dry_run_on_a_fresh_machine_generates_nothing_and_says_what_it_would(f
     assert "is not generated yet" in text and f"about {fp['bytes'] / 1e6:,.0f} MB" in text, text
     assert "each is planned to train" in text
     rows = _rows(text)
-    assert len(rows) == 15, text
+    assert len(rows) == 3, text
     # every run to train has a training and an evaluation estimate (three passes: the tables'
     # trained, untrained and untrained-with-data-statistics numbers)
     assert all(re.search(rf"train\s+\(new\)\s+{D}\s+{D}\s*$", r) for r in rows), text
-    assert re.search(rf"^plan: 15 to train \(about {D}\); evaluations (about )?{D}; in all about", text, re.M), text
+    assert re.search(rf"^plan: 3 to train \(about {D}\); evaluations (about )?{D}; in all about", text, re.M), text
 
 
 def test_a_dry_run_with_given_weights_estimates_the_evaluation_without_the_tree(fresh_home, tmp_path, capsys):

@@ -310,7 +310,8 @@ def test_matches_the_official_loop_to_the_last_digit(seed):
 
 
 def test_an_evaluation_set_is_accepted_in_place_of_the_official_structure():
-    from prbench.data.queries import EvaluationSet, evaluation_neighbours
+    from prbench.data.sets import EvaluationSet
+    from prbench.data.neighbours import evaluation_neighbours
 
     rng = np.random.default_rng(3)
     coords = [np.c_[np.linspace(0, 300, 40) + rng.normal(0, 2, 40), rng.normal(0, 2, 40)] for _ in range(3)]
@@ -327,7 +328,8 @@ def test_an_evaluation_set_is_accepted_in_place_of_the_official_structure():
 
 
 def test_an_evaluation_set_must_match_the_descriptors_run_by_run():
-    from prbench.data.queries import EvaluationSet, evaluation_neighbours
+    from prbench.data.sets import EvaluationSet
+    from prbench.data.neighbours import evaluation_neighbours
 
     coords = [np.array([[0.0, 0], [10, 0], [20, 0]]), np.array([[0.0, 0], [10, 0]])]
     rows = [np.array([0, 1, 2]), np.array([0, 1])]

@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from prbench.data.queries import evaluation_set
+from prbench.data.prepare import evaluation_set
 from prbench.evaluate import average_recall
 
 

@@ -55,4 +55,5 @@ def test_every_built_in_method_and_loss_has_a_cell():
     assert {"triplet", "quadruplet", "lazy_triplet", "lazy_quadruplet", "hphn_quadruplet"} <= set(losses)
     cells = golden_digests.cells()
     assert {c for c, _, _ in cells} >= set(methods)
-    assert {o[0].split("=")[1] for _, _, o in cells if o} | {"lazy_quadruplet"} >= set(losses)
+    own = {"lazy_quadruplet"}        # PointNetVLAD's card's loss: its method cell
+    assert {o[0].split("=")[1] for _, _, o in cells if o} | own >= set(losses)

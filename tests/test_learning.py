@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from prbench.cards import load_card
-from prbench.data.queries import EvaluationSet, evaluation_neighbours, training_places_set
+from prbench.catalog import load_card
+from prbench.data.sets import EvaluationSet
+from prbench.data.neighbours import evaluation_neighbours
+from prbench.data.build import training_places_set
 from prbench.evaluate import average_recall, chance_recall
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -43,7 +45,7 @@ def test_chance_recall_is_the_expectation_of_random_descriptors():
 
 
 def test_the_training_places_set_scores_perfect_descriptors_at_100(synthetic_smoke_root, tmp_path):
-    from prbench.data.queries import training_set
+    from prbench.data.prepare import training_set
 
     ts = training_set(synthetic_smoke_root, "baseline", synthetic=True, cache_dir=tmp_path, progress=False)
     es = training_places_set(ts)

@@ -20,7 +20,7 @@ import torch
 
 from prbench.errors import PrbenchError, UnknownNameError
 from prbench.losses import build_loss
-from prbench.registry import LOSSES
+from prbench.catalog import LOSSES
 
 
 def batch():

@@ -7,7 +7,7 @@ from fixtures_train import hand_set
 
 from prbench.errors import PrbenchError, UnknownNameError
 from prbench.mining import LatentKNNMiner, RandomNegatives, build_miner, hard_negatives
-from prbench.registry import MINERS
+from prbench.catalog import MINERS
 
 # the street of test_tuples: x = 0, 5, 8, 30, 60, 65, 120, 200; negatives of row 0 = {4, 5, 6, 7}
 X = [0, 5, 8, 30, 60, 65, 120, 200]

@@ -7,11 +7,11 @@ import pytest
 import torch
 
 import prbench
-from prbench.cards import load_card, profile_names
+from prbench.catalog import load_card, profile_names
 from prbench.errors import CardError, PrbenchError, UnknownNameError
 from prbench.models import PlaceRecognitionNet, build_model, count_parameters
 from prbench.nn.layers import BatchNorm, DenseBN
-from prbench.registry import METHODS
+from prbench.catalog import METHODS
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -246,7 +246,7 @@ def test_recipes_follow_the_published_code():
 
 
 def test_loss_and_miner_names_are_registered():
-    from prbench.registry import LOSSES, MINERS
+    from prbench.catalog import LOSSES, MINERS
 
     for method in METHOD_NAMES:
         card = load_card("methods", method).data

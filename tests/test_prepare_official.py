@@ -17,7 +17,9 @@ import pandas as pd
 import pytest
 from sklearn.neighbors import KDTree
 
-from prbench.data.queries import load_official_evaluation, load_official_training, load_prepared, prepare
+from prbench.data.official import load_official_evaluation, load_official_training
+from prbench.data.sets import load_prepared
+from prbench.data.prepare import prepare
 
 P = {
     1: [5735712.768124, 620084.402381], 2: [5735611.299219, 620540.270327],

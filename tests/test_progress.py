@@ -23,12 +23,10 @@ def test_only_progress_py_reads_the_variable_and_cli_py_sets_it():
     from pathlib import Path
 
     import prbench
-    import prbench.data.tuples as tuples
 
     pkg = Path(prbench.__file__).resolve().parent
     named = {f.relative_to(pkg).as_posix() for f in pkg.rglob("*.py") if "PRBENCH_NO_PROGRESS" in f.read_text()}
     assert named == {"progress.py", "cli.py"}
-    assert tuples.progress_enabled is progress_enabled  # the old import path of train/engine.py
 
 
 def test_a_message_while_a_bar_is_drawn_gets_a_line_of_its_own(capsys):

@@ -6,7 +6,8 @@ import sys
 import pytest
 
 from prbench.errors import UnknownNameError
-from prbench.registry import DATASETS, Registry, RegistryError
+from prbench.catalog import DATASETS
+from prbench.registry import Registry, RegistryError
 
 
 def make():
@@ -108,20 +109,64 @@ def test_import_prbench_does_not_import_torch():
     assert out.stdout.strip() == "False"
 
 
-def test_the_old_import_paths_name_the_catalog():
-    """``from prbench.registry import BLOCKS`` (plugins, docs) and ``from prbench.cards import
-    load_card`` keep working: they are the catalog's."""
+def test_the_old_import_paths_warn_and_name_the_catalog():
+    """``from prbench.registry import BLOCKS`` and ``from prbench.cards import load_card`` (plugins
+    and scripts written for earlier versions), ``prbench.data.queries``, ``prbench.data.layout`` and
+    ``prbench.data.tuples.progress_enabled`` keep working for one release, each with a
+    DeprecationWarning that names the new path; nothing in prbench imports them."""
+    import importlib
+
     import prbench
     import prbench.cards
     import prbench.catalog as catalog
     import prbench.registry
 
     for name in ("METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES"):
-        assert getattr(prbench.registry, name) is getattr(catalog, name) is getattr(prbench, name)
-    assert prbench.cards.load_card == catalog.load_card == prbench.load_card
-    assert prbench.cards.profile_names() == catalog.profile_names()
+        with pytest.warns(DeprecationWarning, match=f"prbench.catalog.{name}"):
+            assert getattr(prbench.registry, name) is getattr(catalog, name) is getattr(prbench, name)
+    with pytest.warns(DeprecationWarning, match="prbench.catalog.load_card"):
+        assert prbench.cards.load_card == catalog.load_card == prbench.load_card
+    with pytest.warns(DeprecationWarning, match="prbench.catalog.profile_names"):
+        assert prbench.cards.profile_names() == catalog.profile_names()
     with pytest.raises(AttributeError):
         prbench.registry.get_registry
+    for old, new in (("prbench.data.queries", "prbench.data.neighbours"), ("prbench.data.layout", "prbench.data.files")):
+        sys.modules.pop(old, None)
+        with pytest.warns(DeprecationWarning, match=new):
+            importlib.import_module(old)
+    from prbench.progress import progress_enabled
+    import prbench.data.tuples as tuples
+
+    with pytest.warns(DeprecationWarning, match="prbench.progress.progress_enabled"):
+        assert tuples.progress_enabled is progress_enabled
+
+
+def test_nothing_in_prbench_imports_a_deprecated_path():
+    """Every import of the package, module level and in functions (the layering test's reader)."""
+    from pathlib import Path
+
+    from test_layers import ROOT, imports
+
+    moved = {"prbench.registry": {"METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES"},
+             "prbench.cards": {"load_card", "profile_names"}, "prbench.data.tuples": {"progress_enabled"}}
+    bad = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel in ("data/queries.py", "data/layout.py"):
+            continue
+        for target, line in imports(path):
+            if target in ("prbench.data.queries", "prbench.data.layout"):
+                bad.append(f"{rel}:{line} imports {target}")
+        import ast
+
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                mod = node.module if not node.level else None
+                tail = node.module.split(".")[-1]
+                for old, names in moved.items():
+                    if (mod == old or (node.level and old.endswith("." + tail))) and {a.name for a in node.names} & names:
+                        bad.append(f"{rel}:{node.lineno} imports {sorted({a.name for a in node.names} & names)} from {old}")
+    assert bad == []
 
 
 def test_registry_cards_plugins_catalog_import_in_layers():

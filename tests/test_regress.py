@@ -127,8 +127,10 @@ def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
 
 
-# seven trainings of 192 steps: 224 s (sign-swapped) and 137 s (constant) in CI beside the check,
-# 428 s and 226 s with MKL COMPATIBLE + ATen DEFAULT kernels on loaded cores (measured): hence the timeout
+# seven trainings of 192 steps: 213 s (sign-swapped) in CI beside the check, 428 s with MKL
+# COMPATIBLE + ATen DEFAULT kernels on loaded cores (measured): hence the timeout. The constant loss
+# trains two of the profile's eight epochs (48 steps, the miner's refreshes from epoch 1 included):
+# its weights cannot move however long it trains, so its ratio is exactly 1 at any length
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
 def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
@@ -141,7 +143,7 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     most 0.92 for every method's working training on the platforms and seeds measured
     (results/README.md, "Numbers that hold on every machine")."""
     from prbench.regress import method_source
-    from prbench.registry import METHODS
+    from prbench.catalog import METHODS
 
     reference = read_reference(REFERENCE)
     built_in = sorted(n for n in METHODS.names() if method_source(n) == "built-in")
@@ -149,9 +151,10 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
     assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
     assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
+    shorter = ["--set", "train.epochs=2"] if loss.startswith("constant") else []
     rc = main(["-q", "regress", "--methods", ",".join(built_in), "--reference", str(REFERENCE), "--synthetic",
                "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path), "--plugin", "broken_methods",
-               "--set", f"loss.name={loss}"])
+               "--set", f"loss.name={loss}", *shorter])
     out = capsys.readouterr().out
     assert rc == 1
     for m in built_in:

@@ -10,7 +10,7 @@ import json
 import pytest
 import torch
 
-from prbench.cards import load_card
+from prbench.catalog import load_card
 from prbench.errors import PrbenchError
 from prbench.runner import experiment
 from prbench.specs import keyword_parameters, resolve_call
@@ -62,7 +62,7 @@ def test_switching_the_miner_off_leaves_out_the_card_s_mining_parameters():
 
 
 def test_resolve_call_canonicalises_aliases_and_drops_none_defaults():
-    from prbench.registry import LOSSES
+    from prbench.catalog import LOSSES
 
     spec = resolve_call(LOSSES, "loss", {"name": "hphn", "margin": None, "positive": "closest"},
                         where="here", key="loss")

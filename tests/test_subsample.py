@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from prbench.data import subsample
-from prbench.data.layout import write_bin
+from prbench.data.files import write_bin
 from prbench.data.subsample import farthest_point_indices, subset_indices
 from prbench.data.tuples import CloudStore, load_cloud
 from prbench.errors import PrbenchError

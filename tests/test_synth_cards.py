@@ -4,9 +4,9 @@ every size (a prefix of the card's lists, the rule the reader applies), test box
 import numpy as np
 import pytest
 
-from prbench.cards import load_card
+from prbench.catalog import load_card
 from prbench.data import synthetic
-from prbench.data.layout import card_runs
+from prbench.data.runs import card_runs
 from prbench.data.synthetic.geometry import resample_polyline
 from prbench.data.synthetic.sets import SETS, SIZES, evaluation_runs, run_plans
 

@@ -6,9 +6,10 @@ import re
 import numpy as np
 import pytest
 
-from prbench.cards import load_card
+from prbench.catalog import load_card
 from prbench.data import synthetic
-from prbench.data.layout import BIN_BYTES, read_bin, read_locations, validate_tree
+from prbench.data.files import BIN_BYTES, read_bin, read_locations
+from prbench.data.validate import validate_tree
 from prbench.data.synthetic.difficulty import histogram_descriptor
 from prbench.data.synthetic.sets import SETS, run_plans, evaluation_runs
 

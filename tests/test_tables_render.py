@@ -2,7 +2,7 @@
 
 import pytest
 
-from prbench.registry import TABLES
+from prbench.catalog import TABLES
 from prbench.tables import Measured, collect, load_spec, render
 
 
@@ -78,7 +78,7 @@ def test_the_training_curves_show_every_point_in_a_figure_the_size_of_its_panels
 def test_the_smoke_profile_shrinks_the_t_nets_with_the_rest():
     """Issue 24, item 9: smoke checkpoints were 62 MB (PN_VLAD) and 72 MB (PCAN), the T-Nets at
     the paper's widths; the cpu profile keeps them (its committed runs)."""
-    from prbench.cards import load_card
+    from prbench.catalog import load_card
     from prbench.models import count_parameters
 
     for m in ("pn_vlad", "pn_vlad_s", "pcan"):

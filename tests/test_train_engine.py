@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from prbench.cards import load_card
+from prbench.catalog import load_card
 from prbench.data.tuples import epoch_batches, epoch_order
 from prbench.train import (CheckpointError, TrainingDiverged, latest_checkpoint, load_checkpoint,
                            read_checkpoint, train, weights_digest)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from prbench.cards import load_card
+from prbench.catalog import load_card
 from prbench.data.tuples import CloudStore, sample_tuple
 from prbench.embed import embed
 from prbench.evaluate import average_recall
@@ -86,7 +86,7 @@ def test_smoke_training_reduces_the_loss(street_world_tree, tmp_path):
 
 
 def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(synthetic_smoke_root, tmp_path):
-    from prbench.data.queries import training_set, validation_set
+    from prbench.data.prepare import training_set, validation_set
 
     root = synthetic_smoke_root
     ts = training_set(root, "baseline", synthetic=True, cache_dir=tmp_path / "prepared", progress=False)

@@ -8,7 +8,7 @@ import pytest
 import torch
 from fixtures_train import hand_set
 
-from prbench.data.layout import read_bin, write_bin
+from prbench.data.files import read_bin, write_bin
 from prbench.data.tuples import (CloudStore, choose_other_negative, epoch_batches, epoch_order,
                                  load_cloud, random_angles, rotate_z, rotation_matrices, sample_tuple)
 from prbench.data.subsample import farthest_point_indices

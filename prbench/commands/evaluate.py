@@ -57,7 +57,7 @@ def _load_vectors(path: str, what: str):
             raise DataError([f"{p}: file not found"], what=what) from None
         except (OSError, ValueError) as e:
             raise DataError([f"{p}: not a readable .npz ({e})"], what=what) from None
-    from ..data.queries import _unpickle
+    from ..data.official import _unpickle
 
     obj = _unpickle(p, what)
     if isinstance(obj, dict):  # {run: array}
@@ -72,13 +72,14 @@ def run(args: argparse.Namespace) -> int:
 
     from tabulate import tabulate
 
-    from ..data.queries import EvaluationSet, _unpickle
+    from ..data.sets import EvaluationSet
+    from ..data.official import _unpickle
     from ..errors import DataError
     from ..evaluate import average_recall
     from ..atomic import atomic_write_json
 
     if Path(args.query_sets).suffix == ".npz":  # an evaluation set written by prbench prepare
-        from ..data.queries import load_prepared
+        from ..data.sets import load_prepared
 
         query_sets = load_prepared(args.query_sets)
         if not isinstance(query_sets, EvaluationSet):

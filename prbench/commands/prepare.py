@@ -11,7 +11,7 @@ sets of a PointNetVLAD benchmark tree, exactly as the official generating_querie
 define them, after validating the whole tree (every problem is reported at once).
 
   --format prbench   (default) compact NPZ files, no pickle; negatives implicit as the
-                     complement of the 50 m neighbourhood; prbench.data.queries.load_prepared
+                     complement of the 50 m neighbourhood; prbench.data.sets.load_prepared
   --format official  training_queries_baseline.pickle, test_queries_baseline.pickle,
                      training_queries_refine.pickle and
                      {oxford,university,residential,business}_evaluation_{database,query}.pickle
@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
-    from ..data.queries import FORMATS, prepare
+    from ..data.prepare import FORMATS, prepare
     from ..data.sources import SIZES, dataset_names, protocol_names
     from ..errors import UnknownNameError
     from ..progress import progress_enabled

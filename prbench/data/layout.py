@@ -2,9 +2,15 @@
 
 The code lives by job in :mod:`prbench.data.files` (the ``.bin`` and location-CSV contract),
 :mod:`prbench.data.runs` (the data root, dataset cards and run selection by name) and
-:mod:`prbench.data.validate` (tree validation); this module re-exports their public names, so
-``from prbench.data.layout import read_bin, validate_tree, find_data_root`` keeps working.
+:mod:`prbench.data.validate` (tree validation); this module re-exports their public names, so that
+``from prbench.data.layout import read_bin, validate_tree, find_data_root`` keeps working for this
+release, with a DeprecationWarning that names the new modules; nothing in prbench uses it.
 """
+
+import warnings as _warnings
+
+_warnings.warn("prbench.data.layout is deprecated: import from prbench.data.files, .runs or .validate "
+               "(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
 
 from .files import (BIN_BYTES, BIN_DTYPE, CSV_COLUMNS, POINTS_PER_SUBMAP, parse_locations, read_bin,
                     read_locations, write_bin, write_locations)

@@ -27,17 +27,27 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
-from ..progress import progress_enabled  # re-exported: train/engine.py imports it from here
+from ..progress import progress_enabled as _progress_enabled
 from .files import POINTS_PER_SUBMAP, read_bin
 
 __all__ = [
     "load_cloud", "load_clouds", "CloudStore", "rotation_matrices", "rotate_z",
     "random_angles", "QueryTuple", "FAULTS", "choose_positives", "choose_other_negative",
-    "random_negatives", "negative_count", "sample_tuple", "epoch_order", "epoch_batches", "progress_enabled",
+    "random_negatives", "negative_count", "sample_tuple", "epoch_order", "epoch_batches",
     "default_workers",
 ]
 
 log = logging.getLogger("prbench.data.tuples")
+
+
+def __getattr__(name: str):
+    if name == "progress_enabled":          # its path of earlier versions
+        import warnings
+
+        warnings.warn("prbench.data.tuples.progress_enabled moved to prbench.progress.progress_enabled "
+                      "(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
+        return _progress_enabled
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: reasons a tuple is faulty (the official code prints FAULTY TUPLE / NO OTHER NEG)
 FAULTS = ("few_positives", "few_negatives", "no_other_negative")
@@ -104,7 +114,7 @@ def load_clouds(data_root: str | os.PathLike, files: Sequence[str], num_points: 
                                          num_workers=workers if len(paths) > batch else 0,
                                          shuffle=False, generator=torch.Generator())
     done = 0
-    with tqdm(total=len(paths), desc=desc, unit="cloud", disable=not progress_enabled(progress),
+    with tqdm(total=len(paths), desc=desc, unit="cloud", disable=not _progress_enabled(progress),
               leave=False) as bar:
         for block in loader:
             out[done:done + len(block)] = block.numpy()

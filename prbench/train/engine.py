@@ -18,8 +18,8 @@ import torch
 
 from .. import __version__
 from ..cards import Card
-from ..data.tuples import (CloudStore, QueryTuple, epoch_batches, epoch_order, progress_enabled,
-                          random_angles, rotate_z, sample_tuple)
+from ..data.tuples import CloudStore, QueryTuple, epoch_batches, epoch_order, random_angles, rotate_z, sample_tuple
+from ..progress import progress_enabled
 from ..embed import embed_clouds, eval_mode
 from ..errors import PrbenchError
 from ..atomic import atomic_write_json, stable_hash
@@ -123,7 +123,7 @@ class _EpochSchedule:
 
 class _Engine:
     def __init__(self, card: Card, training_set, data_root, out_dir, *, validation_set, device,
-                 seed, resume, progress, checkpoint_minutes, max_steps, loss):
+                 seed, resume, progress, checkpoint_minutes, max_steps, loss, miner=None):
         self.card = card
         self.recipe = Recipe.from_card(card)
         self.ts = training_set
@@ -140,7 +140,7 @@ class _Engine:
         self.device = self.dist.device(device)
         self.rank0 = self.dist.rank == 0
         self.loss_fn, self.loss_record = build_run_loss(card, loss)
-        self.miner, self.miner_record = build_card_miner(card)
+        self.miner, self.miner_record = build_card_miner(card, miner)
         self.card_hash = stable_hash(card.data, length=16)
         self.data_hash = str(getattr(training_set, "data_hash", ""))
         if len(training_set) < self.recipe.queries_per_batch * self.dist.world:
@@ -563,7 +563,7 @@ def _faults(f: dict) -> str:
 def train(card: Card, training_set, data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
           validation_set=None, device: str | torch.device | None = None, seed: int = 0,
           resume: bool = True, progress: bool = True, checkpoint_minutes: float = 10.0,
-          max_steps: int | None = None, loss: Callable | str | None = None) -> TrainResult:
+          max_steps: int | None = None, loss: Callable | str | None = None, miner: Any = None) -> TrainResult:
     """Train the method of ``card`` (resolved: profile and overrides applied) on ``training_set``.
 
     ``data_root``: the ``benchmark_datasets`` folder the set's files are relative to;
@@ -573,13 +573,14 @@ def train(card: Card, training_set, data_root: str | os.PathLike, out_dir: str |
     newest good checkpoint in ``out_dir`` (a finished run returns at once), else start afresh;
     ``checkpoint_minutes``: also checkpoint this often within an epoch; ``max_steps``: stop (with a
     checkpoint) after this many optimiser steps in all; ``loss``: a loss name or callable instead of
-    the card's. Raises :class:`TrainingDiverged` on a non-finite loss and
+    the card's, or the card's own loss as :func:`prbench.runner.experiment` resolved it (a
+    :class:`~prbench.specs.CallSpec`, built as it is); ``miner``: likewise the card's miner. Raises :class:`TrainingDiverged` on a non-finite loss and
     :class:`TrainingInterrupted` (a ``KeyboardInterrupt``) after SIGINT/SIGTERM, once the checkpoint
     is written.
     """
     engine = _Engine(card, training_set, data_root, out_dir, validation_set=validation_set,
                      device=device, seed=seed, resume=resume, progress=progress,
-                     checkpoint_minutes=checkpoint_minutes, max_steps=max_steps, loss=loss)
+                     checkpoint_minutes=checkpoint_minutes, max_steps=max_steps, loss=loss, miner=miner)
     log_file = _LogFile(engine.out_dir / "train.log") if engine.rank0 else None
     try:
         engine.setup()

@@ -145,12 +145,19 @@ def card_loss(card: Card) -> Callable:
     return build_loss(spec.name, **spec.kwargs)
 
 
+def _given(spec: CallSpec) -> dict:
+    """A resolved call's parameters as build_loss and build_miner pass them (a None is the default)."""
+    return {k: v for k, v in spec.kwargs.items() if v is not None}
+
+
 def build_run_loss(card: Card, loss: Any = None) -> tuple[Callable, dict]:
     """The loss a run trains with and its record (checkpoints, history.json, the run manifest):
-    the card's (:func:`loss_spec`), or the name or callable given to ``train(loss=...)`` instead."""
-    if loss is None:
-        spec = loss_spec(card)
-        fn, record = build_loss(spec.name, **spec.kwargs), spec.record()
+    the card's (:func:`loss_spec`), the :class:`~prbench.specs.CallSpec` it was resolved to once
+    (:func:`prbench.runner.experiment`: built as it is, not resolved again), or the name or
+    callable given to ``train(loss=...)`` instead."""
+    if loss is None or isinstance(loss, CallSpec):
+        spec = loss if loss is not None else loss_spec(card)
+        fn, record = LOSSES.build(spec.name, **_given(spec)), spec.record()
     elif isinstance(loss, str):
         fn = build_loss(loss)
         record = {"name": LOSSES.canonical(loss), "params": {}, "given": "train(loss=...)"}
@@ -175,20 +182,22 @@ def same_loss(stored: dict | None, record: dict) -> bool:
     return key(stored) == key(record)
 
 
-def build_card_miner(card: Card) -> tuple[Any, dict]:
-    """The miner :func:`miner_spec` names, built, and its record (checkpoints, history.json)."""
-    spec = miner_spec(card)
+def build_card_miner(card: Card, spec: Any = None) -> tuple[Any, dict]:
+    """The miner :func:`miner_spec` names (or ``spec``, resolved once before), built, and its
+    record (checkpoints, history.json)."""
+    spec = spec if spec is not None else miner_spec(card)
     if isinstance(spec, CallSpec):
-        return build_miner(spec.name, **spec.kwargs), spec.record()
+        return MINERS.build(spec.name, **_given(spec)), spec.record()
     return build_miner(spec), {"name": None, "object": f"{type(spec).__module__}.{type(spec).__qualname__}"}
 
 
-def check_card(card: Card) -> Recipe:
+def check_card(card: Card, loss: CallSpec | None = None, miner: Any = None) -> Recipe:
     """Every value of a card's training recipe, loss and miner checked, without data or a model:
-    what ``prbench run``/``train``/``tables`` call before any work starts."""
+    what ``prbench run``/``train``/``tables`` call before any work starts. ``loss``/``miner``: the
+    calls the card was resolved to (built here, not resolved again)."""
     recipe = Recipe.from_card(card)
-    card_loss(card)
-    build_card_miner(card)
+    build_run_loss(card, loss if loss is not None else loss_spec(card))
+    build_card_miner(card, miner)
     return recipe
 
 

@@ -8,7 +8,7 @@ in-house runs through their own boxes (10 m / 25 m). That is about 25,000 traini
 evaluation submaps. The neighbour computations need only the coordinates, so
 
 * ``test_bench_prepare_sets`` times exactly what ``prepare`` computes after validation (every
-  training, validation and evaluation set, ``prbench.data.queries.build_sets``) on in-memory
+  training, validation and evaluation set, ``prbench.data.build.build_sets``) on in-memory
   coordinates;
 * ``test_bench_official_approach`` times the official scripts' approach on the same coordinates
   (row loops with lists instead of the removed ``DataFrame.append``, the KD-tree radii, then one
@@ -36,7 +36,9 @@ import numpy as np
 import pytest
 
 from fixtures_data import OXFORD_RUNS, OXFORD_TEST_RUNS
-from prbench.data.layout import BIN_BYTES, RunTable, TreeReport, card_runs, dataset_card
+from prbench.data.files import BIN_BYTES
+from prbench.data.validate import RunTable, TreeReport
+from prbench.data.runs import card_runs, dataset_card
 
 P = {
     "oxford": [[5735712.768124, 620084.402381], [5735611.299219, 620540.270327],
@@ -156,7 +158,7 @@ def scale():
 
 
 def build_all(rep, protos, train_of, evals):
-    from prbench.data.queries import build_sets
+    from prbench.data.build import build_sets
 
     return {(kind, name): obj for kind, name, obj, _ in build_sets(rep, protos, train_of, evals)}
 
@@ -276,7 +278,7 @@ def test_bench_official_approach(benchmark, scale):
 @pytest.fixture(scope="module")
 def disk_tree(tmp_path_factory):
     """The real-scale CSVs, and sparse .bin files of the right size (no data written)."""
-    from prbench.data.layout import write_locations
+    from prbench.data.files import write_locations
 
     root = tmp_path_factory.mktemp("realscale") / "benchmark_datasets"
     runs = real_scale()
@@ -311,7 +313,7 @@ def peak_mib():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-from prbench.data.queries import prepare
+from prbench.data.prepare import prepare
 import sklearn.neighbors, pandas  # imported before the baseline is read
 base = peak_mib()
 t = time.perf_counter()
@@ -321,7 +323,7 @@ print(json.dumps({"seconds": time.perf_counter() - t, "peak_rss_mib": peak_mib()
 
 
 def test_bench_prepare_end_to_end(benchmark, disk_tree, tmp_path):
-    from prbench.data.queries import prepare
+    from prbench.data.prepare import prepare
 
     root, n_files = disk_tree
     os.environ.setdefault("PRBENCH_HOME", str(tmp_path / "home"))

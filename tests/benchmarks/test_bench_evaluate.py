@@ -18,7 +18,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from prbench.data.queries import EvaluationSet, evaluation_neighbours
+from prbench.data.sets import EvaluationSet
+from prbench.data.neighbours import evaluation_neighbours
 from prbench.evaluate import average_recall
 
 RUNS, DATABASE, QUERIES, DIM = 23, 9492, 3030, 256

@@ -143,7 +143,7 @@ def test_bench_self_attention_forward_backward(benchmark, impl):
 
 def _methods():
     try:
-        from prbench.registry import METHODS
+        from prbench.catalog import METHODS
 
         return METHODS.names()
     except Exception:  # noqa: BLE001 - no cards: nothing to parametrise
@@ -152,7 +152,7 @@ def _methods():
 
 def _cpu_config():
     """The cpu profile's model sizes and batch composition, or a cpu-like fallback."""
-    from prbench.cards import profile_names
+    from prbench.catalog import profile_names
 
     if "cpu" in profile_names("methods"):
         return "cpu", {}
@@ -174,7 +174,7 @@ def _step_fn(model, clouds):
 
 
 def _run_step(benchmark, method, clouds_per_step, profile="paper", rounds=3, **overrides):
-    from prbench.cards import load_card
+    from prbench.catalog import load_card
     from prbench.models import build_model
 
     card = load_card("methods", method, profile=profile)
@@ -204,7 +204,7 @@ def test_bench_train_step_pointnetvlad_44(benchmark):
 def test_bench_train_step_cpu(benchmark, method):
     """The cpu profile's model at its batch composition (or 12 clouds × 1024 points, local_dim
     256, K = 16 when the profile is not defined)."""
-    from prbench.cards import load_card
+    from prbench.catalog import load_card
 
     profile, overrides = _cpu_config()
     card = load_card("methods", method, profile=profile)
@@ -248,7 +248,7 @@ def test_bench_train_step_pointnetvlad_44_plain_layers(benchmark, monkeypatch):
 def test_bench_extract_descriptors(benchmark, method, profile):
     """Descriptor extraction as ``prbench run`` embeds an evaluation set: eval mode, no gradients,
     the card's ``eval.batch_size`` clouds per forward pass; ``extra_info["clouds_per_second"]``."""
-    from prbench.cards import load_card
+    from prbench.catalog import load_card
     from prbench.embed import embed_clouds
     from prbench.models import build_model
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from prbench.data.layout import write_bin
+from prbench.data.files import write_bin
 from prbench.data.subsample import farthest_point_indices, subset_indices
 
 

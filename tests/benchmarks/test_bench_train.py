@@ -17,7 +17,7 @@ import pytest
 import torch
 from fixtures_train import hand_set, write_place_clouds
 
-from prbench.data.layout import read_bin
+from prbench.data.files import read_bin
 from prbench.data.tuples import CloudStore, rotate_z, random_angles
 from prbench.losses import build_loss
 
@@ -97,7 +97,7 @@ def test_bench_loss_loop(benchmark):
 
 def _methods():
     try:
-        from prbench.registry import METHODS
+        from prbench.catalog import METHODS
 
         return METHODS.names()
     except Exception:  # noqa: BLE001 - no method cards yet: nothing to parametrise
@@ -108,7 +108,7 @@ def _methods():
 @pytest.mark.parametrize("method", _methods())
 def test_bench_train_step(benchmark, method, profile):
     """One optimiser step of ``method`` on random clouds of the profile's composition."""
-    from prbench.cards import load_card
+    from prbench.catalog import load_card
     from prbench.models import build_model
     from prbench.train import Recipe, train_step
 
