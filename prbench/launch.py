@@ -219,7 +219,8 @@ def train_cell(spec: CellSpec) -> dict:
     import torch
 
     from .data.sources import resolve_source
-    from .runner import Runner, experiment
+    from .runner import Runner
+    from .experiment import experiment
     from .store import RunStore, execution, run_id_of
 
     if spec.threads:

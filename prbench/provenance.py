@@ -112,7 +112,7 @@ def _distribution(top: str) -> str | None:
 
 def plugin_code(card, loss: Any = None, miner: Any = None) -> dict[str, dict]:
     """``{package: package_record(package)}`` for every package outside prbench that the card's
-    model, loss and miner come from (``loss``, ``miner``: as :func:`prbench.runner.experiment`
+    model, loss and miner come from (``loss``, ``miner``: as :func:`prbench.experiment.experiment`
     resolved them); empty for a card of built-ins."""
     return {top: package_record(top) for top in sorted(_packages_of(card, loss, miner))}
 

@@ -280,7 +280,7 @@ def experiments(spec: TableSpec, profile: str, seeds: Sequence[int],
     None): weights file}: a variant that is the method as published (no overrides of its own) is
     then evaluated with those weights instead of trained (one experiment, no seeds)."""
     from .catalog import METHODS
-    from .runner import experiment
+    from .experiment import experiment
 
     out: dict[Variant, list] = {}
     for v in spec.measured_variants():

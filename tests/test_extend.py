@@ -57,7 +57,7 @@ def _same_tensors(a, b, where=""):
 
 @pytest.mark.parametrize("method", ["pn_vlad", "soe"])
 def test_more_epochs_continue_a_shorter_run_bit_for_bit(method, synthetic_smoke_root, tmp_path, capsys):
-    from prbench.runner import experiment
+    from prbench.experiment import experiment
 
     runner = _runner(synthetic_smoke_root, tmp_path / "a")
     short = runner.ensure_trained(experiment(method, "baseline", "smoke", [*SHORT, "train.epochs=2"]))
@@ -87,7 +87,7 @@ def test_more_epochs_continue_a_shorter_run_bit_for_bit(method, synthetic_smoke_
 
 
 def test_only_a_run_that_differs_in_epochs_alone_is_continued(synthetic_smoke_root, tmp_path):
-    from prbench.runner import experiment
+    from prbench.experiment import experiment
 
     runner = _runner(synthetic_smoke_root, tmp_path)
     one = [*SHORT, "train.epochs=1"]
@@ -103,7 +103,7 @@ def test_only_a_run_that_differs_in_epochs_alone_is_continued(synthetic_smoke_ro
 
 
 def test_continue_checkpoint_refuses_another_card_or_no_more_epochs(tmp_path):
-    from prbench.runner import experiment
+    from prbench.experiment import experiment
     from prbench.train import CheckpointError
     from prbench.train.continuation import continue_checkpoint
 

@@ -58,7 +58,8 @@ def test_a_run_whose_training_fails_before_its_first_checkpoint_leaves_no_folder
         synthetic_smoke_root, tmp_path, monkeypatch):
     import prbench.train
     from prbench.data.sources import resolve_source
-    from prbench.runner import Runner, experiment
+    from prbench.runner import Runner
+    from prbench.experiment import experiment
     from prbench.store import RunStore
 
     def broken(*args, **kwargs):

@@ -127,10 +127,11 @@ def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
 
 
-# seven trainings of 192 steps: 213 s (sign-swapped) in CI beside the check, 428 s with MKL
-# COMPATIBLE + ATen DEFAULT kernels on loaded cores (measured): hence the timeout. The constant loss
-# trains two of the profile's eight epochs (48 steps, the miner's refreshes from epoch 1 included):
-# its weights cannot move however long it trains, so its ratio is exactly 1 at any length
+# Both train two of the profile's eight epochs (48 steps each, the miner's refreshes from epoch 1
+# included): a constant loss's weights cannot move however long it trains (its ratio is exactly 1
+# at any length), and the sign-swapped loss's ratio is 1.34-3.16 after 48 steps (measured; 1.89-10.6
+# after the profile's 192, results/README.md), against 0.97 for NOT TRAINED. At 192 steps the two
+# took 213 s and 135 s of CI beside the check; now about a quarter. The timeout: loaded cores.
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
 def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
@@ -151,7 +152,7 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
     assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
     assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
-    shorter = ["--set", "train.epochs=2"] if loss.startswith("constant") else []
+    shorter = ["--set", "train.epochs=2"]
     rc = main(["-q", "regress", "--methods", ",".join(built_in), "--reference", str(REFERENCE), "--synthetic",
                "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path), "--plugin", "broken_methods",
                "--set", f"loss.name={loss}", *shorter])

@@ -1,4 +1,4 @@
-"""``--set loss.margin=0.6`` is parsed and checked once (prbench.runner.experiment) and reaches the
+"""``--set loss.margin=0.6`` is parsed and checked once (prbench.experiment.experiment) and reaches the
 engine's loss as a value: nothing below the experiment resolves the loss again."""
 
 from __future__ import annotations

@@ -67,7 +67,8 @@ def test_runs_lists_what_is_stored(smoke_results, capsys):
 
 def test_an_interrupted_run_resumes_where_it_stopped(synthetic_smoke_root, tmp_path, capsys):
     from prbench.data.sources import resolve_source
-    from prbench.runner import Runner, experiment
+    from prbench.runner import Runner
+    from prbench.experiment import experiment
     from prbench.store import RunStore
 
     store = RunStore(tmp_path)
@@ -159,7 +160,7 @@ def test_a_corrupt_evaluation_bin_fails_before_any_training(synthetic_smoke_root
 
 
 def test_train_chooses_the_profile_as_run_does(monkeypatch, capsys):
-    from prbench.runner import default_profile
+    from prbench.experiment import default_profile
 
     monkeypatch.setenv("WORLD_SIZE", "2")     # refused after the names and the profile, before any data
     assert main(["train", "--method", "pn_vlad", "--synthetic"]) == 2

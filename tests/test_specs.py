@@ -12,7 +12,7 @@ import torch
 
 from prbench.catalog import load_card
 from prbench.errors import PrbenchError
-from prbench.runner import experiment
+from prbench.experiment import experiment
 from prbench.specs import keyword_parameters, resolve_call
 from prbench.train import CheckpointError, latest_checkpoint, loss_spec, miner_spec, train
 
@@ -72,16 +72,16 @@ def test_resolve_call_canonicalises_aliases_and_drops_none_defaults():
 
 def test_an_experiment_resolves_its_card_once(monkeypatch):
     exp = experiment("pn_vlad", "baseline", "smoke", ["loss.margin=0.4"])
-    import prbench.runner as runner
+    import prbench.experiment as experiment_module
 
     def no_more(*a, **k):
         raise AssertionError("the card was resolved again")
 
-    monkeypatch.setattr(runner, "load_card", no_more)
+    monkeypatch.setattr(experiment_module, "load_card", no_more)
     assert exp.card() is exp.card() and exp.card().get("loss.margin") == 0.4
     assert exp.loss.kwargs["margin"] == 0.4
     # equality and hashing ignore the derived fields
-    assert exp == runner.Experiment(exp.method, exp.protocol, exp.profile, exp.overrides, exp.seed)
+    assert exp == experiment_module.Experiment(exp.method, exp.protocol, exp.profile, exp.overrides, exp.seed)
 
 
 def _tiny(street, out, **kw):

@@ -42,7 +42,8 @@ def _child(args: argparse.Namespace) -> None:
     from prbench.data.sources import dataset_names, resolve_source
     from prbench.numerics import fingerprint
     from prbench.regress import DATASET, method_cell
-    from prbench.runner import Runner, experiment
+    from prbench.runner import Runner
+    from prbench.experiment import experiment
     from prbench.store import RunStore
 
     apply_threads(1)

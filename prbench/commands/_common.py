@@ -71,10 +71,10 @@ def add_dry_run_argument(p: argparse.ArgumentParser, help: str) -> None:
 
 def resolve_profile(profile: str | None, device: str) -> str:
     """The profile, and the device checked with it: both before any data is made or read.
-    Without one: ``paper`` with a CUDA device, else ``cpu`` (:func:`prbench.runner.default_profile`)."""
+    Without one: ``paper`` with a CUDA device, else ``cpu`` (:func:`prbench.experiment.default_profile`)."""
     from ..catalog import profile as get_profile
     from ..embed import resolve_device
-    from ..runner import default_profile
+    from ..experiment import default_profile
 
     resolve_device(device)          # --device cuda without CUDA fails here, not after the plan
 

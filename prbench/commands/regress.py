@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
     from ..numerics import describe, fingerprint
     from ..regress import (DATASET, Cell, compare, format_outcomes, method_cell, read_reference,
                            released_cells, released_dir, write_reference)
-    from ..runner import Runner, experiment
+    from ..runner import Runner
+    from ..experiment import experiment
 
     resolve_profile(args.profile, args.device)
     if args.tolerance is not None and args.tolerance < 0:

@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import DATASETS, METHODS
     from ..data.sources import dataset_names, protocol as get_protocol
     from ..errors import PrbenchError
-    from ..runner import Runner, experiment
+    from ..runner import Runner
+    from ..experiment import experiment
     from ..launch import cell_specs, dispatch, format_jobs, job_threads, launcher_from_args
     from ..store import run_id_of
     from ..tables import Row, summary_table

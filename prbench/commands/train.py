@@ -50,10 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..embed import resolve_device
     from ..errors import PrbenchError
-    from ..runner import Runner, experiment
+    from ..runner import Runner
+    from ..experiment import experiment
     from ..train import train
 
-    # every name first, before any work (the card, its blocks and its loss: runner.experiment)
+    # every name first, before any work (the card, its blocks and its loss: prbench.experiment.experiment)
     profile = resolve_profile(args.profile, args.device)
     exp = experiment(args.method, args.protocol, profile, args.overrides, loss=args.loss, seed=args.seed)
     method, proto, card = exp.method, exp.protocol, exp.card()

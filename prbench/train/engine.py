@@ -573,7 +573,7 @@ def train(card: Card, training_set, data_root: str | os.PathLike, out_dir: str |
     newest good checkpoint in ``out_dir`` (a finished run returns at once), else start afresh;
     ``checkpoint_minutes``: also checkpoint this often within an epoch; ``max_steps``: stop (with a
     checkpoint) after this many optimiser steps in all; ``loss``: a loss name or callable instead of
-    the card's, or the card's own loss as :func:`prbench.runner.experiment` resolved it (a
+    the card's, or the card's own loss as :func:`prbench.experiment.experiment` resolved it (a
     :class:`~prbench.specs.CallSpec`, built as it is); ``miner``: likewise the card's miner. Raises :class:`TrainingDiverged` on a non-finite loss and
     :class:`TrainingInterrupted` (a ``KeyboardInterrupt``) after SIGINT/SIGTERM, once the checkpoint
     is written.

@@ -153,7 +153,7 @@ def _given(spec: CallSpec) -> dict:
 def build_run_loss(card: Card, loss: Any = None) -> tuple[Callable, dict]:
     """The loss a run trains with and its record (checkpoints, history.json, the run manifest):
     the card's (:func:`loss_spec`), the :class:`~prbench.specs.CallSpec` it was resolved to once
-    (:func:`prbench.runner.experiment`: built as it is, not resolved again), or the name or
+    (:func:`prbench.experiment.experiment`: built as it is, not resolved again), or the name or
     callable given to ``train(loss=...)`` instead."""
     if loss is None or isinstance(loss, CallSpec):
         spec = loss if loss is not None else loss_spec(card)
