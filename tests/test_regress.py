@@ -135,9 +135,10 @@ REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "reg
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
 def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
-    """Issue 23: at the regress profile, training with the lazy quadruplet loss of swapped sign, or
-    with one that is a constant to the network (tests/broken_methods.py), fails every built-in method's
-    cell, on whichever numeric platform this process computes (the test runs in the default native
+    """Issue 23: at the regress profile (two of its eight epochs, above), training with the lazy
+    quadruplet loss of swapped sign, or with one that is a constant to the network
+    (tests/broken_methods.py), fails every built-in method's cell, on whichever numeric platform this
+    process computes (the test runs in the default native
     mode, the reference was made in the portable one). What catches both on every platform is the
     loss ratio (a fixed loss on fixed tuples after training over before, measured against the
     same network untrained on this machine): 1 for a constant loss, above 1 for a backwards one, at
