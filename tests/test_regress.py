@@ -129,8 +129,9 @@ REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "reg
 
 # Both train two of the profile's eight epochs (48 steps each, the miner's refreshes from epoch 1
 # included): a constant loss's weights cannot move however long it trains (its ratio is exactly 1
-# at any length), and the sign-swapped loss's ratio is 1.34-3.16 after 48 steps (measured; 1.89-10.6
-# after the profile's 192, results/README.md), against 0.97 for NOT TRAINED. At 192 steps the two
+# at any length), and the sign-swapped loss's ratio after 48 steps is 1.23-3.16 native, 1.34-3.16
+# portable, 1.36-3.22 under ATen default (measured; 1.89-10.6 after the profile's 192,
+# results/README.md), against 0.97 for NOT TRAINED. At 192 steps the two
 # took 213 s and 135 s of CI beside the check; now about a quarter. The timeout: loaded cores.
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
