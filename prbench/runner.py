@@ -1,12 +1,11 @@
 """Experiments: train what is missing, reuse what is stored, evaluate, collect.
 
-An :class:`~prbench.experiment.Experiment` is one trained model: a method card, its ``--set``
-overrides, a protocol, a profile and a seed, resolved once. The :class:`Runner` maps it to a run of the store (the run id hashes everything
-that determines the result), trains it under the run's lock when it is not finished (resuming from
-its last checkpoint when one exists, else continuing a stored run that differs only in having
-fewer epochs), and evaluates it on evaluation sets, storing descriptors and
-metrics atomically. ``prbench run``, ``prbench train`` and ``prbench tables`` all go through here,
-so a cell shared between tables is trained once.
+The :class:`Runner` maps an :class:`~prbench.experiment.Experiment` (one trained model, resolved
+once) to a run of the store (the run id hashes everything that determines the result), trains it
+under the run's lock when it is not finished (resuming from its last checkpoint, else continuing a
+stored run that differs only in having fewer epochs), and evaluates it, storing descriptors and
+metrics atomically. ``prbench run``, ``train`` and ``tables`` all go through here, so a cell shared
+between tables is trained once; what a plan would take is :mod:`prbench.estimates`.
 """
 
 from __future__ import annotations
@@ -31,6 +30,7 @@ log = logging.getLogger("prbench.run")
 #: the data hash of a run planned on a synthetic tree not generated yet (``--dry-run``): it
 #: matches no stored run, as the tree's own hash is not known before its CSVs exist
 PENDING_DATA = "synthetic tree not generated yet"
+
 
 @dataclass
 class Planned:
@@ -73,9 +73,9 @@ class Runner:
         self._training: dict[str, Any] = {}
         self._validation: dict[str, Any] = {}
         self._evaluation: dict[str, Any] = {}
-        self._rates: dict | None = None
-        self._timed: dict = {}            # network -> seconds per cloud (train, eval), for --dry-run
-        self._overhead: dict | None = None
+        from .estimates import Estimates
+
+        self.estimates = Estimates(self)
 
     # -- data ---------------------------------------------------------------------------------
     def _set_options(self) -> dict:
@@ -110,31 +110,6 @@ class Runner:
             self._evaluation[dataset] = evaluation_set(self.source, dataset, **self._set_options())
         return self._evaluation[dataset]
 
-    def _footprint(self) -> dict | None:
-        from .data.synthetic.footprint import footprint
-
-        return footprint(self.source.size) if self.source.size else None
-
-    def training_queries(self, protocol: str) -> int | None:
-        """The training queries of ``protocol``: of the training set, or, for a pending source, of
-        the footprint measured for its size (None where none is)."""
-        if not getattr(self.source, "pending", False):
-            return len(self.training_set(protocol))
-        fp = self._footprint()
-        return None if fp is None else fp["training_queries"].get(protocol)
-
-    def evaluation_clouds(self, dataset: str) -> int | None:
-        """The submaps an evaluation on ``dataset`` embeds (as :meth:`training_queries`)."""
-        if not getattr(self.source, "pending", False):
-            es = self.evaluation_set(dataset)
-            n = sum(map(len, es.database_files))
-            if any((rows < 0).any() for rows in es.query_rows):   # queries outside the database
-                n += sum(map(len, es.query_files))
-            return n
-        fp = self._footprint()
-        entry = None if fp is None else fp["evaluation"].get(dataset)
-        return None if entry is None else int(entry["database"])
-
     # -- planning -----------------------------------------------------------------------------
     def identity(self, exp: Experiment, card: Card | None = None) -> dict:
         from .provenance import plugin_code
@@ -152,14 +127,14 @@ class Runner:
     def plan(self, exp: Experiment, *, time_steps: bool = False) -> Planned:
         """What running ``exp`` would do, with a training-time estimate: from the store's finished
         runs of the same method and profile, or (``time_steps``, for ``--dry-run``) for every run
-        alike from its network's timed passes on this machine (:meth:`timed_estimate`), so that the
+        alike from its network's timed passes on this machine (:meth:`Estimates.timed`), so that the
         estimates of one plan compare."""
         planned = self._plan(exp)
         if time_steps and planned.state in ("train", "resume"):
-            full = self.timed_estimate(exp, planned.card)
+            full = self.estimates.timed(exp, planned.card)
             if full is not None and planned.state == "resume":
                 done = planned.continues[1] if planned.continues else planned.run.checkpoint_steps()[0][0]
-                steps = self.steps_of(exp, planned.card)
+                steps = self.estimates.steps(exp, planned.card)
                 full *= max(0.0, 1.0 - done / steps) if steps else 1.0
             planned.estimate_s = full
         return planned
@@ -175,18 +150,13 @@ class Runner:
         if run is not None and run.trained:
             state = "reuse"
         elif run is not None and (own := run.checkpoint_steps()):
-            return Planned(exp, card, ident, run, "resume", self._left(exp, card, own[0][0]))
+            return Planned(exp, card, ident, run, "resume", self.estimates.left(exp, card, own[0][0]))
         elif (prior := self._shorter_checkpoint(ident)) is not None:
-            return Planned(exp, card, ident, run, "resume", self._left(exp, card, prior[2]),
+            return Planned(exp, card, ident, run, "resume", self.estimates.left(exp, card, prior[2]),
                            (prior[0].run_id, prior[2]))
         else:
             state = "train"
-        return Planned(exp, card, ident, run, state, None if state == "reuse" else self.estimate(exp, card))
-
-    def _left(self, exp: Experiment, card: Card, done: int) -> float | None:
-        """The estimate of the steps after ``done``."""
-        est, steps = self.estimate(exp, card), self.steps_of(exp, card)
-        return None if est is None or not steps else est * max(0.0, 1.0 - done / steps)
+        return Planned(exp, card, ident, run, state, None if state == "reuse" else self.estimates.stored(exp, card))
 
     def _shorter_checkpoint(self, ident: dict) -> tuple[RunFolder, Path, int] | None:
         """The newest checkpoint among the stored shorter runs of ``ident`` (run, file, step)."""
@@ -222,145 +192,19 @@ class Runner:
         run.write_manifest(continued_from=dict(source, train_seconds=seconds), train_seconds=seconds)
         log.info("%s continues run %s (%d epochs) from its step %d", run.run_id, old.run_id, epochs, step)
 
-    def estimate(self, exp: Experiment, card: Card) -> float | None:
-        """Seconds to train, from finished runs of the same method and profile in the store."""
-        if self._rates is None:          # seconds per step of the stored runs, read once per runner
-            self._rates = {}
-            for r in self.store.runs():
-                m = r.manifest
-                if r.trained and m.get("train_seconds") and m.get("steps"):
-                    self._rates.setdefault((m.get("method"), m.get("profile")), []).append(
-                        float(m["train_seconds"]) / float(m["steps"]))
-        rates = self._rates.get((exp.method, exp.profile))
-        if not rates:
-            return None
-        steps = self.steps_of(exp, card)
-        return None if steps is None else float(np.median(rates)) * steps
-
-    #: seconds of a whole training run per second of its network's passes (forward, backward and
-    #: the optimiser step: what :meth:`timed_estimate` times), for a profile with no finished run in
-    #: the store to measure it from: start-up, mining, data loading and validation. 1.40-1.75
-    #: (median 1.48) over the nine methods' regress runs on a 2-core machine, each run's
-    #: ``train_seconds`` over its epochs' ``model_seconds``.
-    ENGINE_OVERHEAD = 1.5
-
-    def engine_overhead(self, profile: str) -> float:
-        """:data:`ENGINE_OVERHEAD`, measured on the store's finished runs of ``profile`` where it has
-        some (their median): a ratio of two times of one run, so it holds whatever load it ran under."""
-        if self._overhead is None:
-            self._overhead = {}
-            for r in self.store.runs() if self.store is not None else []:
-                epochs = r.manifest.get("history") if r.trained else None
-                try:                   # the run's wall time (start-up included) over its passes' time
-                    total = float(r.manifest["train_seconds"])
-                    model = sum(float(e["model_seconds"]) for e in epochs)
-                except (KeyError, TypeError, ValueError):    # no history, or one of another version
-                    continue
-                if model > 0 and total >= model:
-                    self._overhead.setdefault(r.manifest.get("profile"), []).append(total / model)
-        measured = self._overhead.get(profile)
-        return float(np.median(measured)) if measured else self.ENGINE_OVERHEAD
-
-    def timed_pass(self, exp: Experiment, card: Card, *, training: bool) -> float:
-        """Seconds per cloud of ``exp``'s network on this machine now: a training pass (forward,
-        backward, an Adam step; training mode) or an evaluation pass (eval mode, no gradients), on
-        random clouds (no data read, nothing stored). The faster of two passes after a warm-up,
-        over one training step's clouds (or one evaluation batch), or as many as fit in about a
-        second where that is fewer; timed once per network, mode and device."""
-        import json
-
-        import torch
-
-        from .embed import resolve_device
-        from .train import Recipe, initial_model
-
-        recipe = Recipe.from_card(card)
-        dev = resolve_device(self.device)
-        most = recipe.queries_per_batch * recipe.clouds_per_tuple if training else int(card.get("eval.batch_size", 16))
-        key = (json.dumps(card.data.get("model"), sort_keys=True, default=str), recipe.num_points, most,
-               training, str(dev), torch.get_num_threads())
-        if key in self._timed:
-            return self._timed[key]
-        net = initial_model(card, exp.seed).to(dev).train(training)
-        opt = torch.optim.Adam(net.parameters(), lr=1e-6)
-        gen = torch.Generator().manual_seed(0)
-
-        def timed(n: int) -> float:
-            x = (torch.rand(n, recipe.num_points, 3, generator=gen) * 2 - 1).to(dev)
-            t0 = time.perf_counter()
-            if training:
-                opt.zero_grad(set_to_none=True)
-                net(x).sum().backward()
-                opt.step()
-            else:
-                with torch.no_grad():
-                    net(x)
-            if dev.type == "cuda":
-                torch.cuda.synchronize(dev)
-            return time.perf_counter() - t0
-
-        n = min(2, most)
-        timed(n)                                      # warm-up: the first pass allocates
-        probe = timed(n) / n
-        # the whole step (or batch) where it takes at most a second: fewer clouds cost more per cloud
-        n = most if probe * most <= 1.0 else max(n, int(1.0 / probe))
-        self._timed[key] = min(timed(n), timed(n)) / n
-        return self._timed[key]
-
-    def timed_estimate(self, exp: Experiment, card: Card) -> float | None:
-        """Seconds to train ``exp`` on this machine: its network's timed training pass
-        (:meth:`timed_pass`) times the clouds of a step, the steps of the run and the engine's
-        overhead (:meth:`engine_overhead`). None where the steps are unknown."""
-        from .train import Recipe
-
-        steps = self.steps_of(exp, card)
-        if not steps:
-            return None
-        recipe = Recipe.from_card(card)
-        per_cloud = self.timed_pass(exp, card, training=True)
-        return per_cloud * recipe.queries_per_batch * recipe.clouds_per_tuple * steps * self.engine_overhead(exp.profile)
-
-    def evaluation_estimate(self, planned: Planned, datasets: Sequence[str], *, untrained: bool) -> float | None:
-        """Seconds to evaluate ``planned`` on the ``datasets`` whose metrics its run does not store
-        yet: the submaps each embeds times the network's timed evaluation pass, three times over
-        with ``untrained`` (``prbench tables``: the trained network, the untrained one and the
-        untrained one with data statistics). 0 when every one is stored; None where a count is unknown."""
-        exp, run = planned.experiment, planned.run
-        todo = [d for d in datasets if not (run is not None and run.ready and run.metrics(d) is not None)]
-        if not todo:
-            return 0.0
-        counts = [self.evaluation_clouds(d) for d in todo]
-        if any(c is None for c in counts):
-            return None
-        per_cloud = self.timed_pass(exp, planned.card, training=False)
-        passes = 3 if untrained and not exp.weights else 1
-        return per_cloud * sum(counts) * passes
-
-    def steps_of(self, exp: Experiment, card: Card) -> int | None:
-        tr = card.data.get("train", {})
-        n = self.training_queries(exp.protocol)
-        if n is None:
-            return None
-        limit = tr.get("max_queries_per_epoch") or n
-        per_epoch = min(n, limit) // max(1, int(tr.get("queries_per_batch", 1)))
-        return int(per_epoch * int(tr.get("epochs", 1)))
-
     # -- training -----------------------------------------------------------------------------
     def open(self, exp: Experiment, card: Card, ident: dict) -> RunFolder:
+        """The run folder of ``exp`` (made if new), its manifest saying how it is made."""
+        common = dict(profile=exp.profile, overrides=list(exp.overrides), card=card.data, data=self.source.describe(),
+                      data_root=str(self.source.root), synthetic=self.source.synthetic,
+                      environment=environment(str(self.device)))
         if exp.weights:
-            return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=None,
-                                   overrides=list(exp.overrides), card=card.data, data=self.source.describe(),
-                                   data_root=str(self.source.root), synthetic=self.source.synthetic,
-                                   environment=environment(str(self.device)))
-        ts = self.training_set(exp.protocol)
+            return self.store.open(exp.method, exp.protocol, ident, seed=None, **common)
         from .train import loss_spec
 
         spec = exp.loss if exp.loss is not None else loss_spec(card)
-        return self.store.open(exp.method, exp.protocol, ident, profile=exp.profile, seed=exp.seed,
-                               overrides=list(exp.overrides), card=card.data, loss=spec.record(),
-                               data_hash=ts.data_hash,
-                               data=self.source.describe(), data_root=str(self.source.root),
-                               synthetic=self.source.synthetic, environment=environment(str(self.device)))
+        return self.store.open(exp.method, exp.protocol, ident, seed=exp.seed, loss=spec.record(),
+                               data_hash=self.training_set(exp.protocol).data_hash, **common)
 
     def ensure_trained(self, exp: Experiment, *, max_steps: int | None = None, resume: bool = True) -> RunFolder:
         """The finished run of ``exp``: stored, or trained now (resuming an interrupted one)."""

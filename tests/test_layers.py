@@ -17,7 +17,7 @@ LAYERS = [
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "losses", "mining", "weights", "tfbundle", "tfimport"}),
     ("training and evaluation", {"train", "embed", "evaluate"}),
-    ("experiments", {"store", "provenance", "experiment", "runner", "tables", "regress", "launch", "_slurm", "_jobs"}),
+    ("experiments", {"store", "provenance", "experiment", "estimates", "runner", "tables", "regress", "launch", "_slurm", "_jobs"}),
     ("command line", {"cli", "commands"}),
 ]
 

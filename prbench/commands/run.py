@@ -61,7 +61,7 @@ def _set_aside(runner, store, planned, *, dry_run: bool):
         return planned
     if dry_run:
         return replace(planned, state=f"train (sets {run_.run_id} aside)", run=None,
-                       estimate_s=runner.timed_estimate(planned.experiment, planned.card))
+                       estimate_s=runner.estimates.timed(planned.experiment, planned.card))
     try:
         with store.lock(run_, wait=False):
             moved = store.set_aside(run_)
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
     if args.dry_run:
         for p in planned:
-            p.evaluate_s = runner.evaluation_estimate(p, datasets, untrained=False)
+            p.evaluate_s = runner.estimates.evaluation(p, datasets, untrained=False)
         if (pending := describe_pending(source, planned)) is not None:
             print(pending)
     print(format_plan(planned))

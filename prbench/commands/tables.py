@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         for p in shown:
             if not p.state.startswith("skip"):
-                p.evaluate_s = runner.evaluation_estimate(p, sorted(needed[run_id_of(p.identity)][1]), untrained=True)
+                p.evaluate_s = runner.estimates.evaluation(p, sorted(needed[run_id_of(p.identity)][1]), untrained=True)
         if (pending := describe_pending(source, shown)) is not None:
             print(pending)
     print(format_plan(shown))
