@@ -56,9 +56,10 @@ class Estimates:
         entry = None if fp is None else fp["evaluation"].get(dataset)
         return None if entry is None else int(entry["database"])
 
-    def left(self, exp: Experiment, card: Card, done: int) -> float | None:
-        """The estimate of the steps after ``done``."""
-        est, steps = self.stored(exp, card), self.steps(exp, card)
+    def left(self, exp: Experiment, card: Card, done: int, estimate=None) -> float | None:
+        """The estimate of the steps after ``done``: the share left of ``estimate`` (:meth:`stored`
+        or :meth:`timed`, default the stored one)."""
+        est, steps = (estimate or self.stored)(exp, card), self.steps(exp, card)
         return None if est is None or not steps else est * max(0.0, 1.0 - done / steps)
 
     def stored(self, exp: Experiment, card: Card) -> float | None:
@@ -163,17 +164,24 @@ class Estimates:
         """Seconds to evaluate ``planned`` on the ``datasets`` whose metrics its run does not store
         yet: the submaps each embeds times the network's timed evaluation pass, three times over
         with ``untrained`` (``prbench tables``: the trained network, the untrained one and the
-        untrained one with data statistics). 0 when every one is stored; None where a count is unknown."""
+        untrained one with data statistics), each pass counted only where its metrics are not
+        stored. 0 when every one is stored; None where a count is unknown."""
         exp, run = planned.experiment, planned.run
-        todo = [d for d in datasets if not (run is not None and run.ready and run.metrics(d) is not None)]
-        if not todo:
+        untrained = untrained and not exp.weights       # given weights have no untrained network
+        passes = {}
+        for d in datasets:
+            n = 0 if run is not None and run.ready and run.metrics(d) is not None else 1
+            if untrained and not (run is not None and run.untrained_metrics_path(d).is_file()):
+                n += 2
+            if n:
+                passes[d] = n
+        if not passes:
             return 0.0
-        counts = [self.evaluation_clouds(d) for d in todo]
-        if any(c is None for c in counts):
+        counts = {d: self.evaluation_clouds(d) for d in passes}
+        if any(c is None for c in counts.values()):
             return None
         per_cloud = self.timed_pass(exp, planned.card, training=False)
-        passes = 3 if untrained and not exp.weights else 1
-        return per_cloud * sum(counts) * passes
+        return per_cloud * sum(counts[d] * n for d, n in passes.items())
 
     def steps(self, exp: Experiment, card: Card) -> int | None:
         tr = card.data.get("train", {})

@@ -87,3 +87,12 @@ def default_results_dir() -> Path:
     if co is not None:
         return co / "results"
     return Path.cwd() / "results"
+
+
+def existing_ancestor(path: str | os.PathLike) -> Path:
+    """``path`` itself if it exists, else the nearest folder above it that does: where a folder
+    about to be made would be made (its permissions, its free space)."""
+    here = Path(path)
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    return here

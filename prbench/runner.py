@@ -129,19 +129,9 @@ class Runner:
         runs of the same method and profile, or (``time_steps``, for ``--dry-run``) for every run
         alike from its network's timed passes on this machine (:meth:`Estimates.timed`), so that the
         estimates of one plan compare."""
-        planned = self._plan(exp)
-        if time_steps and planned.state in ("train", "resume"):
-            full = self.estimates.timed(exp, planned.card)
-            if full is not None and planned.state == "resume":
-                done = planned.continues[1] if planned.continues else planned.run.checkpoint_steps()[0][0]
-                steps = self.estimates.steps(exp, planned.card)
-                full *= max(0.0, 1.0 - done / steps) if steps else 1.0
-            planned.estimate_s = full
-        return planned
-
-    def _plan(self, exp: Experiment) -> Planned:
         from .store import run_id_of
 
+        estimate = self.estimates.timed if time_steps else self.estimates.stored
         card = exp.card()
         ident = self.identity(exp, card)
         run = self.store.find(run_id_of(ident), exp.protocol)
@@ -150,13 +140,13 @@ class Runner:
         if run is not None and run.trained:
             state = "reuse"
         elif run is not None and (own := run.checkpoint_steps()):
-            return Planned(exp, card, ident, run, "resume", self.estimates.left(exp, card, own[0][0]))
+            return Planned(exp, card, ident, run, "resume", self.estimates.left(exp, card, own[0][0], estimate))
         elif (prior := self._shorter_checkpoint(ident)) is not None:
-            return Planned(exp, card, ident, run, "resume", self.estimates.left(exp, card, prior[2]),
+            return Planned(exp, card, ident, run, "resume", self.estimates.left(exp, card, prior[2], estimate),
                            (prior[0].run_id, prior[2]))
         else:
             state = "train"
-        return Planned(exp, card, ident, run, state, None if state == "reuse" else self.estimates.stored(exp, card))
+        return Planned(exp, card, ident, run, state, None if state == "reuse" else estimate(exp, card))
 
     def _shorter_checkpoint(self, ident: dict) -> tuple[RunFolder, Path, int] | None:
         """The newest checkpoint among the stored shorter runs of ``ident`` (run, file, step)."""

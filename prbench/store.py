@@ -332,9 +332,9 @@ class RunStore:
     def unwritable(self) -> str | None:
         """Why the results folder could not be written, judged without writing (``--dry-run``):
         the permissions of the folder, or of the nearest one above it that exists; None if it could."""
-        here = self.root
-        while not here.exists() and here != here.parent:
-            here = here.parent
+        from .paths import existing_ancestor
+
+        here = existing_ancestor(self.root)
         if not here.is_dir():
             return f"{here} is not a folder"
         if not os.access(here, os.W_OK | os.X_OK):

@@ -269,7 +269,7 @@ def describe_pending(source, planned=()) -> str | None:
     from ..data.synthetic.footprint import footprint, generation_seconds
     from ..data.synthetic.sets import SETS, run_plans
 
-    fp = footprint(source.size, source.seed or 0)
+    fp = footprint(source.size)
     text = (f"the synthetic tree (size {source.size}, seed {source.seed}) is not generated yet: the command "
             f"without --dry-run generates it first, into {source.root}")
     if fp is None:
@@ -278,10 +278,9 @@ def describe_pending(source, planned=()) -> str | None:
     workers = default_workers(jobs)
     text += (f", about {_size(fp['bytes'])} in about {_duration(generation_seconds(fp, workers))} "
              f"with {workers} worker process{'es' if workers != 1 else ''}")
-    here = source.root
-    while not here.exists() and here != here.parent:
-        here = here.parent
-    free = shutil.disk_usage(here).free
+    from ..paths import existing_ancestor
+
+    free = shutil.disk_usage(existing_ancestor(source.root)).free
     if free < fp["bytes"] * 1.1:
         text += f"; only {_size(free)} are free there (PRBENCH_HOME=DIR puts the data home elsewhere)"
     if any(not p.experiment.weights for p in planned):

@@ -39,9 +39,10 @@ FOOTPRINTS: dict[str, dict] = {
 }
 
 
-def footprint(size: str, seed: int = 0, **knobs: float) -> dict | None:
-    """The measured footprint of ``size`` when it is of the current generator, else None. Another
-    seed or other knobs give trees of about the same size (the estimate says "about")."""
+def footprint(size: str) -> dict | None:
+    """The measured footprint of ``size`` (seed 0, default knobs) when it is of the current
+    generator, else None. Another seed or other knobs give trees of about the same size (the
+    plan says "about")."""
     from . import GENERATOR_VERSION
 
     fp = FOOTPRINTS.get(size)
