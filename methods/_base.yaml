@@ -26,7 +26,7 @@ train:
   negatives: 8            # SOE-Net's code default (its help text says 18; §6)
   other_negative: true    # one n* per tuple (§5)
   epochs: 20
-  optimizer: adam
+  optimizer: tf_adam      # tf.train.AdamOptimizer's arithmetic, as every train script (prbench/train/optim.py; torch_adam: torch.optim.Adam)
   lr: 5.0e-5              # code default (the SOE-Net paper says 5e-4 decayed by 0.7 per 200k steps; §6 follows the code)
   lr_decay: {every: 5, factor: 0.9, floor: 1.0e-5}     # lr = max(lr * factor ** (epoch // every), floor)
   bn_decay: {init: 0.5, rate: 0.5, step: 200000, clip: 0.99, unscheduled: null}   # TF bn_decay schedule (§4.1)

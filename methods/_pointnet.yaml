@@ -10,6 +10,9 @@ model:
     feature_transform: true
     tnet_conv_widths: [64, 128, 1024]
     tnet_fc_widths: [512, 256]
+    # the T-Net batch norms' running variance: tf.contrib.layers.batch_norm's fused kernel, n/(n-1),
+    # in PCAN's and SOE-Net's tf_util (pn_vlad.yaml: PointNetVLAD's own tf_util, biased)
+    tnet_moving_variance: unbiased
 profiles:
   # the smoke-sized profiles shrink the T-Nets with the rest. At the paper's widths they were 85 %
   # of a smoke step's multiply-adds (conv 64-128-1024 per point against the main convs' 25 k) and

@@ -5,6 +5,9 @@ paper: "Uy & Lee, PointNetVLAD, CVPR 2018"
 source: "mikacuy/pointnetvlad:pointnetvlad_cls.py, transform_nets.py, loupe.py, train_pointnetvlad.py"
 summary: PointNet (T-Nets with BN, convs without BN) + loupe NetVLAD, lazy quadruplet loss
 base: _pointnet.yaml    # PointNetVLAD-TF's PointNet backbone (§4.1)
+model:
+  # tf_util.py batch_norm_template: tf.nn.moments (the biased variance) into an ExponentialMovingAverage
+  backbone: {tnet_moving_variance: biased}
 loss:
   name: lazy_quadruplet   # train_pointnetvlad.py: lazy_quadruplet_loss, m1 0.5, m2 0.2 (§5)
   positive: closest       # best_pos = min_p d(q, p) in pointnetvlad_cls.py (§5)

@@ -113,6 +113,7 @@ class Estimates:
 
         from .embed import resolve_device
         from .train import Recipe, initial_model
+        from .train.optim import build_optimizer
 
         recipe = Recipe.from_card(card)
         dev = resolve_device(self.runner.device)
@@ -122,7 +123,7 @@ class Estimates:
         if key in self._timed:
             return self._timed[key]
         net = initial_model(card, exp.seed).to(dev).train(training)
-        opt = torch.optim.Adam(net.parameters(), lr=1e-6)
+        opt = build_optimizer(recipe.optimizer, net.parameters(), 1e-6)
         gen = torch.Generator().manual_seed(0)
 
         def timed(n: int) -> float:

@@ -52,7 +52,10 @@ log = logging.getLogger("prbench.store")
 #: refactor that keeps every digest (a rename, a docstring, a moved function) keeps every stored
 #: run. Plugins' code enters the identity of the runs that use it instead
 #: (:func:`prbench.provenance.plugin_code`).
-NUMERICS_VERSION = 1
+#: 1: the first declared version. 2: the authors' Adam arithmetic (``train.optimizer: tf_adam``,
+#: prbench/train/optim.py) and each batch norm's running variance as its original feeds it
+#: (PointNetVLAD's T-Nets and PCAN's attention fc1: the biased variance; docs/training.md).
+NUMERICS_VERSION = 2
 
 
 def code_identity() -> str:

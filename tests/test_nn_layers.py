@@ -133,3 +133,24 @@ def test_parameters_are_the_tf_trainable_variables():
     assert sum(p.numel() for p in layer.parameters()) == 3 * 4 + 4 + 4 + 4
     assert {n for n, _ in layer.named_buffers()} == {"bn.running_mean", "bn.running_var",
                                                      "bn.num_batches_tracked"}
+
+
+def test_every_batch_norm_feeds_the_variance_its_original_does():
+    """docs/training.md, "Batch-norm statistics": the biased batch variance where the original
+    takes ``tf.nn.moments`` (PointNetVLAD's tf_util T-Nets, loupe's ``cluster_bn``, PCAN's rank-3
+    attention ``fc1``), the n/(n-1) one where it takes TF's fused kernel (everything else)."""
+    import re
+
+    import prbench
+
+    biased = {
+        "pn_vlad": r"backbone\.(input|feature)_tnet\..*|aggregator\.cluster_bn",
+        "pcan": r"attention\.fc1\.bn|aggregator\.cluster_bn",
+    }
+    for method in ("pn_vlad", "pcan", "pn_vlad_s", "pn_vlad_oe", "pn_vlad_soe", "soe", "pnpp_vlad"):
+        net = prbench.build_model(method, "smoke")
+        rule = re.compile(biased.get(method, r"aggregator\.cluster_bn"))
+        bns = [(name, m) for name, m in net.named_modules() if isinstance(m, BatchNorm)]
+        assert bns
+        for name, m in bns:
+            assert m.bessel == (rule.fullmatch(name) is None), f"{method} {name}: bessel={m.bessel}"

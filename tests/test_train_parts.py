@@ -16,7 +16,7 @@ from prbench.train import (CheckpointError, Recipe, bn_decay, latest_checkpoint,
 from prbench.losses import build_loss
 
 TRAIN = {"queries_per_batch": 2, "positives": 2, "negatives": 18, "other_negative": 1, "epochs": 20,
-         "optimizer": "adam", "lr": 5e-5, "lr_decay": {"every": 5, "factor": 0.9, "floor": 1e-5},
+         "optimizer": "tf_adam", "lr": 5e-5, "lr_decay": {"every": 5, "factor": 0.9, "floor": 1e-5},
          "bn_decay": {"init": 0.5, "rate": 0.5, "step": 200000, "clip": 0.99}, "rotation": False,
          "mining": {"name": "latent_knn", "start_epoch": 6, "refresh_every": 700, "refresh_offset": 29,
                     "sampled": 4000, "hard": 10}}
@@ -57,7 +57,7 @@ def test_recipe_errors_name_the_card_and_the_key():
         Recipe.from_card(bad)
     with pytest.raises(CardError, match="train.positives must be int, got 'two'"):
         Recipe.from_card(card(positives="two"))
-    with pytest.raises(CardError, match="train.optimizer must be adam or momentum"):
+    with pytest.raises(CardError, match="train.optimizer must be one of tf_adam, torch_adam, adam, momentum"):
         Recipe.from_card(card(optimizer="lbfgs"))
     with pytest.raises(CardError, match="other_negative must be 1"):
         Recipe.from_card(card(other_negative=0))

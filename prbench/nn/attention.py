@@ -20,7 +20,8 @@ input xyz with the normalised local features as point features — SA-MSG (256 p
 ``[interpolated 128, xyz, features]``), then fc1 (1×1 conv to **one** channel, BN + ReLU),
 dropout (keep 0.5), fc2 (1 → 1, no BN, no activation) and a sigmoid: one weight per point, which
 multiplies NetVLAD's soft assignment after the softmax. PCAN calls ``vlad_forward`` without
-``bn_decay``, so these batch norms keep ``tf_util``'s default decay 0.9 (not the schedule).
+``bn_decay``, so these batch norms keep ``tf_util``'s default decay 0.9 (not the schedule); fc1's
+running variance averages the biased batch variance, the others the ``n/(n-1)`` one (fused kernel).
 """
 
 from __future__ import annotations
@@ -147,7 +148,10 @@ class PCANAttentionMap(nn.Module):
                                   group_all=True, **bn)
         self.fp2 = FeaturePropagation(self.sa2.out_channels, self.sa1.out_channels, fp_mlps[0], **bn)
         self.fp1 = FeaturePropagation(self.fp2.out_channels, 3 + channels, fp_mlps[1], **bn)
-        self.fc1 = DenseBN(self.fp1.out_channels, 1, **bn)
+        # fc1 is tf_util.conv1d: its batch norm sees a rank-3 (B, N, C) map, which
+        # tf.contrib.layers.batch_norm cannot fuse (ranks 2 and 4 only), so its legacy path feeds
+        # the moving variance nn.moments' biased variance; every other batch norm here is rank 4
+        self.fc1 = DenseBN(self.fp1.out_channels, 1, bessel=False, **bn)
         self.fc2 = Dense(1, 1)
 
     def weights(self, points: torch.Tensor, features: torch.Tensor) -> torch.Tensor:

@@ -12,9 +12,11 @@ What is TF about them (``tf_util.py`` of PointNet/PointNetVLAD/PCAN/SOE-Net, ``l
   trainable variables of the originals, so they count as parameters).
 * :class:`BatchNorm` is ``tf.contrib.layers.batch_norm``: ε = 1e-3, running averages
   ``moving = decay·moving + (1 − decay)·batch`` (PyTorch momentum = 1 − decay); the fused TF kernel
-  (used by ``tf_util`` and the loupe FC/gating batch norms, whose inputs are rank 2 or 4) feeds the
-  running variance with Bessel's correction, the unfused one (loupe's ``cluster_bn``,
-  ``fused=False``) with the biased batch variance (``bessel=False``). ``scheduled`` marks the batch
+  (PCAN's, SOE-Net's and PointNet++'s ``tf_util`` on rank-2 and rank-4 maps, the loupe FC/gating
+  batch norms) feeds the running variance with Bessel's correction; ``tf.nn.moments`` (loupe's
+  ``cluster_bn``, ``fused=False``; PointNetVLAD's own ``tf_util.batch_norm_template``, into an
+  ``ExponentialMovingAverage``; a ``tf_util.conv1d``'s rank-3 map) with the biased batch variance (``bessel=False``; which batch norm
+  feeds which: docs/training.md, "Batch-norm statistics"). ``scheduled`` marks the batch
   norms the TF code drives with the ``bn_decay`` schedule (see ``PlaceRecognitionNet.set_bn_decay``).
 * :func:`l2_normalize` is ``tf.nn.l2_normalize``: ``x · rsqrt(max(Σx², 1e-12))``.
 
@@ -44,7 +46,7 @@ import torch.nn.functional as F
 os.environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
 
 __all__ = [
-    "tf_xavier_uniform_", "l2_normalize", "Dense", "BatchNorm", "DenseBN", "dense_bn_relu_max",
+    "tf_xavier_uniform_", "normal_", "l2_normalize", "Dense", "BatchNorm", "DenseBN", "dense_bn_relu_max",
     "relu_l2_normalize", "bn_rows",
 ]
 
@@ -58,7 +60,15 @@ def tf_xavier_uniform_(weight: torch.Tensor, fan_in: int, fan_out: int) -> torch
     """``tf.contrib.layers.xavier_initializer()``: U(−a, a), ``a = sqrt(6 / (fan_in + fan_out))``."""
     a = math.sqrt(6.0 / (fan_in + fan_out))
     with torch.no_grad():
-        return weight.uniform_(-a, a)
+        return weight if weight.is_meta else weight.uniform_(-a, a)
+
+
+def normal_(t: torch.Tensor, mean: float, std: float) -> torch.Tensor:
+    """``t.normal_(mean, std)``; a meta tensor (a model built to count or inspect it) holds no
+    values and is left as it is: torch's meta ``normal_`` is a Python reference whose first call
+    imports ``torch._dynamo``, seconds of every command that checks a card."""
+    with torch.no_grad():
+        return t if t.is_meta else t.normal_(mean, std)
 
 
 def l2_normalize(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -222,10 +232,10 @@ class DenseBN(nn.Module):
 
     def __init__(self, in_features: int, out_features: int, *, bn: bool = True, relu: bool = True,
                  taps: int = 1, decay: float = BN_DECAY_AT_STEP0, scheduled: bool = True,
-                 fan_in: int | None = None, fan_out: int | None = None):
+                 bessel: bool = True, fan_in: int | None = None, fan_out: int | None = None):
         super().__init__()
         self.dense = Dense(in_features, out_features, taps=taps, fan_in=fan_in, fan_out=fan_out)
-        self.bn = BatchNorm(out_features, decay=decay, scheduled=scheduled) if bn else None
+        self.bn = BatchNorm(out_features, decay=decay, scheduled=scheduled, bessel=bessel) if bn else None
         self.relu = relu
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -27,7 +27,7 @@ import torch
 import torch.nn as nn
 
 from ..catalog import BLOCKS
-from .layers import BatchNorm, l2_normalize
+from .layers import BatchNorm, l2_normalize, normal_
 
 __all__ = ["NetVLAD", "ContextGating", "LoupeHead"]
 
@@ -56,10 +56,10 @@ class NetVLAD(nn.Module):
     def reset_parameters(self) -> None:
         std = 1.0 / math.sqrt(self.feature_dim)
         with torch.no_grad():
-            self.cluster_weights.normal_(0.0, std)
-            self.cluster_weights2.normal_(0.0, std)
+            normal_(self.cluster_weights, 0.0, std)
+            normal_(self.cluster_weights2, 0.0, std)
             if self.cluster_biases is not None:
-                self.cluster_biases.normal_(0.0, std)
+                normal_(self.cluster_biases, 0.0, std)
 
     def forward(self, features: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
         b, n, d = features.shape
@@ -102,9 +102,9 @@ class ContextGating(nn.Module):
     def reset_parameters(self) -> None:
         std = 1.0 / math.sqrt(self.dim)
         with torch.no_grad():
-            self.gating_weights.normal_(0.0, std)
+            normal_(self.gating_weights, 0.0, std)
             if self.gating_biases is not None:
-                self.gating_biases.normal_(0.0, std)
+                normal_(self.gating_biases, 0.0, std)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         gates = x @ self.gating_weights
@@ -126,7 +126,7 @@ class LoupeHead(nn.Module):
 
     def reset_parameters(self) -> None:
         with torch.no_grad():
-            self.hidden1_weights.normal_(0.0, 1.0 / math.sqrt(self.clusters))
+            normal_(self.hidden1_weights, 0.0, 1.0 / math.sqrt(self.clusters))
 
     def forward(self, vlad: torch.Tensor) -> torch.Tensor:
         out = self.bn(vlad @ self.hidden1_weights)

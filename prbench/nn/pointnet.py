@@ -14,6 +14,12 @@ same backbone):
 * per-point L2 normalisation of the 1024-d features (``tf.nn.l2_normalize(net, 1)``).
 
 No orthogonality regulariser on the feature transform (PointNetVLAD's loss has none).
+
+The T-Nets' batch norms feed their running variance what the tf_util of the method's code base
+does (``tnet_moving_variance``): PointNetVLAD's ``tf_util.batch_norm_template`` takes
+``tf.nn.moments`` (the **biased** batch variance) into an ``ExponentialMovingAverage``; PCAN's and
+SOE-Net's (whose ``transform_nets.py`` the PN_VLAD-S/-OE/-SOE ablations use) call
+``tf.contrib.layers.batch_norm``, whose fused kernel feeds the ``n/(n-1)`` (**unbiased**) one.
 """
 
 from __future__ import annotations
@@ -29,6 +35,16 @@ from .layers import Dense, DenseBN, dense_bn_relu_max, relu_l2_normalize
 __all__ = ["TransformNet", "PointNetBackbone"]
 
 
+#: the running variances a batch norm may feed (see the module docstring)
+MOVING_VARIANCES = ("unbiased", "biased")
+
+
+def _bessel(moving_variance: str) -> bool:
+    if moving_variance not in MOVING_VARIANCES:
+        raise ValueError(f"moving_variance must be one of {', '.join(MOVING_VARIANCES)}, got {moving_variance!r}")
+    return moving_variance == "unbiased"
+
+
 @BLOCKS.register("transform_net", aliases=["t_net", "tnet"])
 class TransformNet(nn.Module):
     """A PointNet T-Net predicting a ``K × K`` transform of its input rows (``transform_nets.py``).
@@ -39,21 +55,23 @@ class TransformNet(nn.Module):
     """
 
     def __init__(self, k: int, *, conv_widths: Sequence[int] = (64, 128, 1024),
-                 fc_widths: Sequence[int] = (512, 256), in_kernel: int = 1):
+                 fc_widths: Sequence[int] = (512, 256), in_kernel: int = 1,
+                 moving_variance: str = "unbiased"):
         super().__init__()
         self.k = k
+        bessel = _bessel(moving_variance)
         convs, c = [], k
         for i, w in enumerate(conv_widths):
             if i == 0 and in_kernel > 1:
                 # [1, k] kernel on a 1-channel image: fans k·1 and k·w
-                convs.append(DenseBN(c, w, fan_in=in_kernel, fan_out=in_kernel * w))
+                convs.append(DenseBN(c, w, fan_in=in_kernel, fan_out=in_kernel * w, bessel=bessel))
             else:
-                convs.append(DenseBN(c, w))
+                convs.append(DenseBN(c, w, bessel=bessel))
             c = w
         self.convs = nn.ModuleList(convs)
         fcs = []
         for w in fc_widths:
-            fcs.append(DenseBN(c, w))
+            fcs.append(DenseBN(c, w, bessel=bessel))
             c = w
         self.fcs = nn.ModuleList(fcs)
         self.transform = Dense(c, k * k)
@@ -63,8 +81,10 @@ class TransformNet(nn.Module):
         """TF ``transform_XYZ``/``transform_feat``: weights 0, bias = the flattened identity."""
         with torch.no_grad():
             self.transform.weight.zero_()
-            self.transform.bias.copy_(torch.eye(self.k, device=self.transform.bias.device,
-                                                dtype=self.transform.bias.dtype).flatten())
+            # the diagonal filled in place: torch.eye on the meta device (parameter counts) goes
+            # through torch._refs, whose first call imports torch._dynamo (seconds)
+            self.transform.bias.zero_()
+            self.transform.bias.view(self.k, self.k).diagonal().fill_(1.0)
 
     def forward(self, rows: torch.Tensor, batch: int) -> torch.Tensor:
         """``rows (B·N, K)`` -> ``(B, K, K)``."""
@@ -82,19 +102,20 @@ class PointNetBackbone(nn.Module):
     """PointNetVLAD's PointNet: ``(B, N, 3)`` points -> ``(B, N, out_dim)`` L2-normalised features.
 
     ``widths``: conv1..conv4 (conv5 is ``out_dim``, the card's ``local_dim``); the feature transform
-    sits after conv2 (``feature_transform_after``).
+    sits after conv2 (``feature_transform_after``). ``tnet_moving_variance``: ``biased`` (PointNetVLAD's
+    tf_util) or ``unbiased`` (PCAN's and SOE-Net's).
     """
 
     def __init__(self, out_dim: int = 1024, *, widths: Sequence[int] = (64, 64, 64, 128),
                  input_transform: bool = True, feature_transform: bool = True,
                  feature_transform_after: int = 2,
                  tnet_conv_widths: Sequence[int] = (64, 128, 1024),
-                 tnet_fc_widths: Sequence[int] = (512, 256)):
+                 tnet_fc_widths: Sequence[int] = (512, 256), tnet_moving_variance: str = "unbiased"):
         super().__init__()
         self.out_dim = out_dim
         widths = list(widths) + [out_dim]
-        self.input_tnet = (TransformNet(3, conv_widths=tnet_conv_widths, fc_widths=tnet_fc_widths,
-                                        in_kernel=3) if input_transform else None)
+        tnet = dict(conv_widths=tnet_conv_widths, fc_widths=tnet_fc_widths, moving_variance=tnet_moving_variance)
+        self.input_tnet = TransformNet(3, in_kernel=3, **tnet) if input_transform else None
         convs, c = [], 3
         for i, w in enumerate(widths):
             if i == 0:
@@ -105,8 +126,7 @@ class PointNetBackbone(nn.Module):
         self.convs = nn.ModuleList(convs)
         self.feature_transform_after = feature_transform_after
         ft_k = widths[feature_transform_after - 1]
-        self.feature_tnet = (TransformNet(ft_k, conv_widths=tnet_conv_widths, fc_widths=tnet_fc_widths)
-                             if feature_transform else None)
+        self.feature_tnet = TransformNet(ft_k, **tnet) if feature_transform else None
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         b, n, _ = points.shape

@@ -28,6 +28,7 @@ from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, _build_model, _chec
                          latest_checkpoint, save_checkpoint)
 from .distributed import _Dist, _Signals
 from .logs import _LogFile
+from .optim import build_optimizer
 from .recipe import (Recipe, bn_decay, build_card_miner, build_run_loss, learning_rate, model_hash, same_loss,
                      weights_digest)
 from .step import _seed_everything, split_descriptors, train_step
@@ -183,10 +184,7 @@ class _Engine:
         else:
             self.model = self.raw_model
         params = [p for p in self.raw_model.parameters() if p.requires_grad]
-        if r.optimizer == "adam":
-            self.optimizer = torch.optim.Adam(params, lr=r.lr)
-        else:
-            self.optimizer = torch.optim.SGD(params, lr=r.lr, momentum=0.9)
+        self.optimizer = build_optimizer(r.optimizer, params, r.lr)
         self.scheduler = _EpochSchedule(self.optimizer, r)
         self.epoch, self.iteration, self.step = 0, 0, 0
         self.history: list[dict] = []
@@ -399,11 +397,8 @@ class _Engine:
         recent: list[float] = []
         no_sync = getattr(self.model, "no_sync", None) if self.dist.enabled else None
 
-        agreed = {"finite": True}
-
         def agree(ok: bool) -> bool:
-            agreed["finite"] = self.dist.sum([0.0 if ok else 1.0], self.device)[0] == 0
-            return agreed["finite"]
+            return self.dist.sum([0.0 if ok else 1.0], self.device)[0] == 0
 
         try:
             while self.epoch < r.epochs and not (self.max_steps is not None and self.step >= self.max_steps):
@@ -427,20 +422,8 @@ class _Engine:
                     else:
                         clouds = self.batch_clouds(tuples, self.store, r.rotation)
                         t1 = time.perf_counter()
-                        decay = bn_decay(r, self.step)
-                        if hasattr(self.raw_model, "set_bn_decay"):
-                            self.raw_model.set_bn_decay(decay)
-                        self.model.train()
-                        loss = train_step(self.model, self.loss_fn, clouds, len(tuples), r.positives,
-                                          r.negatives, accumulate=r.accumulate, agree_finite=agree,
-                                          no_sync=no_sync)
-                        value = float(loss)
-                        if not agreed["finite"]:
-                            self.optimizer.zero_grad(set_to_none=True)
-                            self._diverged(value, i)
-                        self.optimizer.step()
-                        self.optimizer.zero_grad(set_to_none=True)
-                        self.step += 1
+                        value = self.train_batch(clouds, len(tuples), agree=agree, no_sync=no_sync,
+                                                 diverged=lambda v: self._diverged(v, i))
                         t2 = time.perf_counter()
                         s = self.stats
                         s["loss_sum"] += value
@@ -485,6 +468,35 @@ class _Engine:
         model.eval()
         return TrainResult(model, self.last_checkpoint, list(self.history), self.step, self.complete,
                            list(self.validation))
+
+    def train_batch(self, clouds: torch.Tensor, queries: int, *, agree: Callable[[bool], bool] = bool,
+                    no_sync: Callable | None = None, diverged: Callable[[float], None] | None = None) -> float:
+        """One step of the authors' train op on a batch's clouds: the batch-norm decay of the global
+        step, training mode, forward and backward, the optimiser's update; the global step
+        advances. Returns the loss (computed before the update). A non-finite loss (``agree``
+        decides across ranks) calls ``diverged`` before any update (tests drive this with the
+        authors' tuples: tests/test_tf_training_steps.py)."""
+        r = self.recipe
+        if hasattr(self.raw_model, "set_bn_decay"):
+            self.raw_model.set_bn_decay(bn_decay(r, self.step))
+        self.model.train()
+        finite = [True]
+
+        def agreed(ok: bool) -> bool:
+            finite[0] = agree(ok)
+            return finite[0]
+
+        loss = train_step(self.model, self.loss_fn, clouds, queries, r.positives, r.negatives,
+                          accumulate=r.accumulate, agree_finite=agreed, no_sync=no_sync)
+        value = float(loss)
+        if not finite[0]:
+            self.optimizer.zero_grad(set_to_none=True)
+            if diverged is not None:
+                diverged(value)
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        self.step += 1
+        return value
 
     def _stop_requested(self, signals: _Signals) -> bool:
         """Checkpoint on time or signal; True when max_steps is reached."""

@@ -18,6 +18,7 @@ from ..losses import build_loss
 from ..mining import build_miner
 from ..catalog import LOSSES, MINERS
 from ..specs import CallSpec, overridden_keys, resolve_call
+from .optim import OPTIMIZERS
 
 
 
@@ -80,9 +81,11 @@ class Recipe:
         if int(other) != 1:
             raise CardError(f"{where}: train.other_negative must be 1 (each tuple has one other "
                             f"negative n*, as in the official code), got {other!r}")
-        optimizer = str(get("train.optimizer", str, "adam")).lower()
-        if optimizer not in ("adam", "momentum"):
-            raise CardError(f"{where}: train.optimizer must be adam or momentum, got {optimizer!r}")
+        optimizer = str(get("train.optimizer", str, "tf_adam")).lower()
+        if optimizer not in OPTIMIZERS:
+            raise CardError(f"{where}: train.optimizer must be one of {', '.join(OPTIMIZERS)}, got {optimizer!r}",
+                            hint="tf_adam is the authors' tf.train.AdamOptimizer, torch_adam torch.optim.Adam "
+                                 "(docs/training.md, \"The optimiser\")")
         mining = get("train.mining", dict)
         if "name" not in mining:
             raise CardError(f"{where}: train.mining has no name", hint="latent_knn or none")
