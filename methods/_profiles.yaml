@@ -67,10 +67,11 @@ regress:
   summary: the recall regression check (prbench regress, CI) on the smoke tree; long enough that every method's training lowers its fixed loss (the loss ratio)
   synthetic_size: smoke
   cpu_threads: 1
-  # the smoke sizes, 8 epochs of 24 queries (192 steps): every working training lowers the fixed
-  # loss of prbench regress to 0.15-0.92 of the untrained network's, a constant loss leaves it at
-  # exactly 1 and a sign-swapped one raises it 1.9-10.6x, on four numeric platforms and three
-  # seeds (results/README.md; tests/test_regress.py). Recall alone cannot tell them apart here.
+  # the smoke sizes, 8 epochs of 24 queries (192 steps; PN++VLAD 16 epochs, its card): every
+  # working training lowers the fixed loss of prbench regress to 0.16-0.77 of the untrained
+  # network's, a constant loss leaves it at exactly 1 and a sign-swapped one raises it, on four
+  # numeric platforms and three seeds (numerics 2; results/README.md; tests/test_regress.py).
+  # Recall alone cannot tell them apart here.
   # The PointNet cards' smaller T-Nets at this profile are in methods/_pointnet.yaml
   model: {num_points: 256, local_dim: 32, clusters: 4, output_dim: 16}
   train:

@@ -31,6 +31,9 @@ profiles:
     train: {lr: 1.0e-3}
   regress:
     # measured (recall of the training places after 192 steps, working / sign-swapped loss):
-    # 36.5 / 31.4 at 1e-3 (the check could not tell them apart), 31.4 / 22.9 at 1e-4, 57.7 / 25.4 at 3e-4
+    # 36.5 / 31.4 at 1e-3 (the check could not tell them apart), 31.4 / 22.9 at 1e-4, 57.7 / 25.4 at 3e-4.
+    # With the authors' Adam (numerics 2) the profile's 192 steps left its loss ratio at 0.89-0.97
+    # (3e-4; 0.85-1.07 at 1e-3), at or over the 0.97 bar of a training that did not train; twice
+    # the steps, 384, bring it to 0.36-0.50 (results/README.md, "Numbers that hold on every machine")
     model: {backbone: {npoints: [64, 16, 4, 1]}}
-    train: {lr: 3.0e-4}
+    train: {lr: 3.0e-4, epochs: 16}

@@ -42,24 +42,25 @@ log = logging.getLogger("prbench.regress")
 
 #: AR points a cell may drop below its reference, per metric, before the check fails, when the
 #: reference was made on another numeric platform: 1.5x the largest difference measured between
-#: two cells of one method for unchanged code, over four simulated platforms at seed 0 and seeds
-#: 1 and 2 on two of them (results/README.md, "Numbers that hold on every machine";
-#: results/reference/numeric-spread.csv): 29.8 points of test-set AR@1 (pn_vlad: 59.67 native,
-#: 89.43 native seed 2) and 43.2 of fit (pn_vlad_soe: 44.82 portable seed 1, 87.98 native seed
-#: 2). A platform moves a cell as much as another seed does: the
-#: 192-step runs on the smoke tree's 17-submap databases are that sensitive to the kernels' last
-#: bits, so across platforms these catch a collapse, not a few points; what catches a training
-#: that does not train is the loss ratio, on every platform. On the reference's own platform no
-#: tolerance applies: unchanged code reproduces every cell to the last digit, and a cell that
-#: moves fails (MOVED).
-DEFAULT_TOLERANCES = {"recall_at_1pct": 45.0, "recall_at_1": 45.0, "fit_recall_at_1": 65.0}
+#: two cells of one method for unchanged code (numerics 2), over four simulated platforms at seed
+#: 0 and seeds 1 and 2 on two of them (results/README.md, "Numbers that hold on every machine";
+#: results/reference/numeric-spread.csv): 25.75 points of test-set AR@1 (pn_vlad: 58.48 under
+#: MKL COMPATIBLE + ATen default, 84.23 native seed 1) and 36.27 of fit (pn_vlad_oe: 39.61 native
+#: seed 1, 75.88 portable seed 2). A platform moves a cell as much as another seed does: the
+#: few-hundred-step runs on the smoke tree's 17-submap databases are that sensitive to the
+#: kernels' last bits, so across platforms these catch a collapse, not a few points; what catches
+#: a training that does not train is the loss ratio, on every platform. On the reference's own
+#: platform no tolerance applies: unchanged code reproduces every cell to the last digit, and a
+#: cell that moves fails (MOVED).
+DEFAULT_TOLERANCES = {"recall_at_1pct": 39.0, "recall_at_1": 39.0, "fit_recall_at_1": 55.0}
 #: one number for the --tolerance option's help
 DEFAULT_TOLERANCE = DEFAULT_TOLERANCES["fit_recall_at_1"]
 #: the largest ratio of the fixed tuples' loss after training to before
 #: (:mod:`prbench.train.objective`) of a network that trained. A constant loss (weights that never
-#: move) gives exactly 1 and a sign-swapped one 1.89 or more, on every platform measured; the 72
-#: working trainings measured were at most 0.92 (pnpp_vlad, native seed 2; 0.61 to 0.79 on the four
-#: platforms at seed 0: the widest spread of any method, and the thinnest margin of the check).
+#: move) gives exactly 1 and a sign-swapped one more than 1 on every platform measured; the 72
+#: working trainings measured (numerics 2: nine methods, four platforms, three seeds) were 0.16 to
+#: 0.77 (pcan, native seed 2), after pnpp_vlad's regress budget was doubled (at 192 steps its
+#: ratio was 0.89-0.97 with the authors' Adam, the bar itself; methods/pnpp_vlad.yaml).
 #: Independent of the reference and of the platform: it is measured against the same network
 #: untrained, on the same machine.
 MAX_OBJECTIVE_RATIO = 0.97

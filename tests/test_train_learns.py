@@ -96,7 +96,7 @@ def test_smoke_training_on_the_synthetic_tree_reduces_the_training_loss(syntheti
     # paper's widths: 0.286 untrained, 0.356 after 36 steps, 0.069 after 96). With the regress
     # profile's smaller T-Nets (issue 24) the fall depends on the numeric platform: 0.496 -> 0.269
     # (0.54) under ATen DEFAULT, below half on native, portable and MKL COMPATIBLE + ATen DEFAULT;
-    # prbench regress's loss ratio of the same training is 0.26 to 0.59 over four platforms and
+    # prbench regress's loss ratio of the same training is 0.26 to 0.49 (numerics 2) over four platforms and
     # three seeds (results/reference/numeric-spread.csv). A training that does not train stays at 1.
     card = load_card("methods", METHOD, profile="regress")
     untrained = initial_model(card, 0)

@@ -14,7 +14,7 @@ from ._common import (add_data_arguments, add_overrides_argument, add_profile_ar
 HELP = "check recall against the stored reference (non-zero exit when a cell drops or goes missing)"
 DESCRIPTION = """Run (or reuse) a fixed, seeded set of cells and compare them with the reference CSV:
 every registered method (built-in and plugin) trained at the profile (default `regress`: the smoke
-tree, 192 training steps) with seed 0 on the synthetic benchmark's baseline protocol, measured by
+tree, 192 training steps, 384 for PN++VLAD) with seed 0 on the synthetic benchmark's baseline protocol, measured by
 AR@1% and AR@1 on synth-oxford, by "fit AR@1", the recall of the places it was trained on, and by
 the "loss ratio": a fixed loss on fixed training tuples after training over before, which a
 training that does not train (a zero or constant loss: 1) or trains backwards (above 1) cannot
