@@ -451,9 +451,18 @@ def training_curves_grid(histories: Sequence[tuple[str, dict]], title: str):
     df = pd.DataFrame(rows)
     runs = df["run"].nunique()
     sns.set_theme(style="whitegrid", context="paper")
-    g = sns.relplot(data=df, x="step", y="loss", hue="series", col="run", col_wrap=min(4, runs), kind="line",
-                    height=2.2 if runs > 1 else 3.0, aspect=1.3 if runs > 1 else 1.6,
-                    facet_kws={"sharey": False, "sharex": False}, marker="o", markersize=4)
+    series = [s for s in ("training", "validation") if (df["series"] == s).any()]
+    palette = dict(zip(series, sns.color_palette(n_colors=len(series))))
+    # legend=False and one figure legend drawn here: seaborn's add_legend renders the whole grid
+    # twice to measure it (40 % of a 15-panel figure's time)
+    g = sns.relplot(data=df, x="step", y="loss", hue="series", hue_order=series, palette=palette, col="run",
+                    col_wrap=min(4, runs), kind="line", height=2.2 if runs > 1 else 3.0,
+                    aspect=1.3 if runs > 1 else 1.6, facet_kws={"sharey": False, "sharex": False}, marker="o",
+                    markersize=4, legend=False)
+    from matplotlib.lines import Line2D
+
+    g.figure.legend([Line2D([], [], color=palette[s], marker="o", markersize=4) for s in series], series,
+                    title="series", loc="upper left", bbox_to_anchor=(1.0, 0.98), frameon=False, fontsize=7)
     g.set_axis_labels("optimiser step", "loss")
     g.set_titles("{col_name}", size=7)
     chars = max(30, int(g.figure.get_figwidth() * 14))     # about 14 characters an inch at 9 pt

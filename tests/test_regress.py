@@ -127,23 +127,23 @@ def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
 
 
-# Both train two of the profile's eight epochs (48 steps each, the miner's refreshes from epoch 1
-# included): a constant loss's weights cannot move however long it trains (its ratio is exactly 1
-# at any length), and the sign-swapped loss's ratio after 48 steps is 1.23-3.16 native, 1.34-3.16
-# portable, 1.36-3.22 under ATen default (measured; 1.89-10.6 after the profile's 192,
-# results/README.md), against 0.97 for NOT TRAINED. At 192 steps the two
-# took 213 s and 135 s of CI beside the check; now about a quarter. The timeout: loaded cores.
+# The sign-swapped loss trains two of the profile's eight epochs (48 steps, the miner's refreshes
+# from epoch 1 included): its ratio after 48 steps is above 1 on every platform measured
+# (results/README.md, "Numbers that hold on every machine"), against 0.97 for NOT TRAINED. A
+# constant loss's weights cannot move however long it trains (its ratio is exactly 1 at any
+# length): one epoch of 4 queries (2 to 4 steps) shows it. At 192 steps each the two took 213 s
+# and 135 s of CI beside the check. The timeout: loaded cores.
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
 def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, tmp_path, capsys):
-    """Issue 23: at the regress profile (two of its eight epochs, above), training with the lazy
+    """Issue 23: at the regress profile (shortened, above), training with the lazy
     quadruplet loss of swapped sign, or with one that is a constant to the network
     (tests/broken_methods.py), fails every built-in method's cell, on whichever numeric platform this
     process computes (the test runs in the default native
     mode, the reference was made in the portable one). What catches both on every platform is the
     loss ratio (a fixed loss on fixed tuples after training over before, measured against the
     same network untrained on this machine): 1 for a constant loss, above 1 for a backwards one, at
-    most 0.92 for every method's working training on the platforms and seeds measured
+    most 0.77 for every method's working training on the platforms and seeds measured
     (results/README.md, "Numbers that hold on every machine")."""
     from prbench.regress import method_source
     from prbench.catalog import METHODS
@@ -154,7 +154,8 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
     assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
     assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
-    shorter = ["--set", "train.epochs=2"]
+    shorter = ["--set", "train.epochs=2"] if loss.startswith("sign") else \
+        ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
     rc = main(["-q", "regress", "--methods", ",".join(built_in), "--reference", str(REFERENCE), "--synthetic",
                "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path), "--plugin", "broken_methods",
                "--set", f"loss.name={loss}", *shorter])
