@@ -3,7 +3,8 @@
 Every built-in method is trained a few steps at the smoke profile from seed 0 on the synthetic
 smoke tree (one thread, the portable numerics, so that any x86-64 machine with AVX2 computes the
 same bits), then embeds and evaluates the synth-oxford evaluation set; PointNetVLAD is also
-trained with each other built-in loss. A method cell's digest is the SHA-256 of its weights and
+trained with each other built-in loss, and with a schedule of one step an epoch that reaches the
+learning-rate decay and the miner's refreshes. A method cell's digest is the SHA-256 of its weights and
 running statistics, its descriptors and its recall@N (a loss cell's: of its weights, which is
 where a loss acts); the ``data`` digest is of the training and evaluation sets themselves. ``tests/test_golden_digests.py`` compares them with ``tests/golden/digests.json``.
 
@@ -69,6 +70,13 @@ def cells() -> list[tuple[str, str, tuple[str, ...]]]:
     base = "pn_vlad" if "pn_vlad" in methods else methods[0]
     own = load_card("methods", base, profile="smoke").data["loss"]["name"]
     out += [(f"{base}+{loss}", base, (f"loss.name={loss}",)) for loss in built_in("losses") if loss != own]
+    # the schedule beyond a run's first steps, which the cells above do not reach: one step an
+    # epoch, so the three steps cross two epoch boundaries (the learning-rate decay, every epoch
+    # here) and the miner refreshes before each step of epochs 1 and 2 (its hard negatives in the
+    # tuples): what prbench regress's longer runs exercise, hashed to the bit in seconds
+    out.append((f"{base}+schedule", base, ("train.max_queries_per_epoch=2", "train.lr_decay.every=1",
+                                            "train.mining.start_epoch=1", "train.mining.refresh_every=1",
+                                            "train.mining.refresh_offset=0")))
     return out
 
 
