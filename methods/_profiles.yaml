@@ -68,7 +68,7 @@ regress:
   synthetic_size: smoke
   cpu_threads: 1
   # the smoke sizes, 8 epochs of 24 queries (192 steps; PN++VLAD 16 epochs, its card): every
-  # working training lowers the fixed loss of prbench regress to 0.16-0.77 of the untrained
+  # working training lowers the fixed loss of prbench regress to 0.17-0.77 of the untrained
   # network's, a constant loss leaves it at exactly 1 and a sign-swapped one raises it, on four
   # numeric platforms and three seeds (numerics 2; results/README.md; tests/test_regress.py).
   # Recall alone cannot tell them apart here.

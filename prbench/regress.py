@@ -58,7 +58,7 @@ DEFAULT_TOLERANCE = DEFAULT_TOLERANCES["fit_recall_at_1"]
 #: the largest ratio of the fixed tuples' loss after training to before
 #: (:mod:`prbench.train.objective`) of a network that trained. A constant loss (weights that never
 #: move) gives exactly 1 and a sign-swapped one more than 1 on every platform measured; the 72
-#: working trainings measured (numerics 2: nine methods, four platforms, three seeds) were 0.16 to
+#: working trainings measured (numerics 2: nine methods, four platforms, three seeds) were 0.17 to
 #: 0.77 (pcan, native seed 2), after pnpp_vlad's regress budget was doubled (at 192 steps its
 #: ratio was 0.89-0.97 with the authors' Adam, the bar itself; methods/pnpp_vlad.yaml).
 #: Independent of the reference and of the platform: it is measured against the same network

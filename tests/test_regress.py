@@ -131,7 +131,7 @@ REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "reg
 # from epoch 1 included): its ratio after 48 steps is above 1 on every platform measured
 # (results/README.md, "Numbers that hold on every machine"), against 0.97 for NOT TRAINED. A
 # constant loss's weights cannot move however long it trains (its ratio is exactly 1 at any
-# length): one epoch of 4 queries (2 to 4 steps) shows it. At 192 steps each the two took 213 s
+# length): one epoch of 4 queries (2 to 4 steps) of two methods shows it. At 192 steps each the two took 213 s
 # and 135 s of CI beside the check. The timeout: loaded cores.
 @pytest.mark.timeout(1800)
 @pytest.mark.parametrize("loss", ["sign_swapped_lazy_quadruplet", "constant_lazy_quadruplet"])
@@ -156,14 +156,19 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
     shorter = ["--set", "train.epochs=2"] if loss.startswith("sign") else \
         ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
-    rc = main(["-q", "regress", "--methods", ",".join(built_in), "--reference", str(REFERENCE), "--synthetic",
+    # the constant loss on two methods: its weights cannot move in any network (no gradient; the
+    # optimiser's update of a zero gradient is zero), so its ratio is 1 by construction and the
+    # check's verdict does not depend on the method; pcan's dropout (drawn from a fixed seed by
+    # the objective) and pn_vlad's T-Net batch norms are the paths that could still move it
+    checked = built_in if loss.startswith("sign") else ["pcan", "pn_vlad"]
+    rc = main(["-q", "regress", "--methods", ",".join(checked), "--reference", str(REFERENCE), "--synthetic",
                "--data-root", str(synthetic_smoke_root), "--results", str(tmp_path), "--plugin", "broken_methods",
                "--set", f"loss.name={loss}", *shorter])
     out = capsys.readouterr().out
     assert rc == 1
-    for m in built_in:
+    for m in checked:
         line = next(line for line in out.splitlines() if line.startswith(f"| {m}/synth-oxford "))
         assert "NOT TRAINED" in line, line
         ratio = float(line.split("|")[11])
         assert ratio == 1.0 if loss.startswith("constant") else ratio > 1.0, line
-    assert f"FAILED: {len(built_in)} cells" in out
+    assert f"FAILED: {len(checked)} cells" in out

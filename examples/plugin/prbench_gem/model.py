@@ -17,10 +17,12 @@ from prbench.catalog import BLOCKS
 
 class PointNetMeanNet(nn.Module):
     def __init__(self, local_dim: int = 1024, output_dim: int = 256, *, widths=(64, 64, 64, 128),
-                 input_transform: bool = True):
+                 input_transform: bool = True, tnet_conv_widths=(64, 128, 1024), tnet_fc_widths=(512, 256)):
         super().__init__()
         self.backbone = BLOCKS.get("pointnet")(out_dim=local_dim, widths=list(widths),
-                                               input_transform=input_transform, feature_transform=False)
+                                               input_transform=input_transform, feature_transform=False,
+                                               tnet_conv_widths=list(tnet_conv_widths),
+                                               tnet_fc_widths=list(tnet_fc_widths))
         self.project = nn.Linear(local_dim, output_dim)
         self.embed_dim = output_dim
 

@@ -19,3 +19,12 @@ model:
 loss:
   name: batch_hard_triplet
   margin: 0.5
+# the smoke-sized profiles shrink the T-Net with the rest, as prbench's own PointNet cards do
+# (methods/_pointnet.yaml): at the paper's widths it is most of a smoke step
+profiles:
+  smoke:
+    model:
+      backbone: {tnet_conv_widths: [32, 64, 256], tnet_fc_widths: [128, 64]}
+  regress:
+    model:
+      backbone: {tnet_conv_widths: [32, 64, 256], tnet_fc_widths: [128, 64]}
