@@ -154,3 +154,11 @@ def test_every_batch_norm_feeds_the_variance_its_original_does():
         assert bns
         for name, m in bns:
             assert m.bessel == (rule.fullmatch(name) is None), f"{method} {name}: bessel={m.bessel}"
+
+
+def test_a_bad_moving_variance_names_the_card_key():
+    import prbench
+    from prbench.errors import PrbenchError
+
+    with pytest.raises(PrbenchError, match="tnet_moving_variance must be one of unbiased, biased, got 'bised'"):
+        prbench.build_model("pn_vlad", "smoke", **{"backbone.tnet_moving_variance": "bised"})

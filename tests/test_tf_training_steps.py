@@ -67,7 +67,7 @@ class _TF:
         self.arrays = arrays
         names = [n for n in arrays if not n.endswith(("/Adam", "/Adam_1"))]
         scope = model_scope([n for n in names if "/" in n])
-        self.model, self.zero, slots = {}, set(), {}
+        self.zero, slots = set(), {}
         state, _ = map_checkpoint({n: arrays[n] for n in names}, method)
         self.model = {k: v.numpy() for k, v in state.items()}
         for name in names:

@@ -15,8 +15,8 @@ What is TF about them (``tf_util.py`` of PointNet/PointNetVLAD/PCAN/SOE-Net, ``l
   (PCAN's, SOE-Net's and PointNet++'s ``tf_util`` on rank-2 and rank-4 maps, the loupe FC/gating
   batch norms) feeds the running variance with Bessel's correction; ``tf.nn.moments`` (loupe's
   ``cluster_bn``, ``fused=False``; PointNetVLAD's own ``tf_util.batch_norm_template``, into an
-  ``ExponentialMovingAverage``; a ``tf_util.conv1d``'s rank-3 map) with the biased batch variance (``bessel=False``; which batch norm
-  feeds which: docs/training.md, "Batch-norm statistics"). ``scheduled`` marks the batch
+  ``ExponentialMovingAverage``; a ``tf_util.conv1d``'s rank-3 map) with the biased batch variance
+  (``bessel=False``; which batch norm feeds which: docs/training.md, "Batch-norm statistics"). ``scheduled`` marks the batch
   norms the TF code drives with the ``bn_decay`` schedule (see ``PlaceRecognitionNet.set_bn_decay``).
 * :func:`l2_normalize` is ``tf.nn.l2_normalize``: ``x · rsqrt(max(Σx², 1e-12))``.
 

@@ -18,7 +18,7 @@ No orthogonality regulariser on the feature transform (PointNetVLAD's loss has n
 The T-Nets' batch norms feed their running variance what the tf_util of the method's code base
 does (``tnet_moving_variance``): PointNetVLAD's ``tf_util.batch_norm_template`` takes
 ``tf.nn.moments`` (the **biased** batch variance) into an ``ExponentialMovingAverage``; PCAN's and
-SOE-Net's (whose ``transform_nets.py`` the PN_VLAD-S/-OE/-SOE ablations use) call
+SOE-Net's (whose ``transform_nets.py`` the PN_VLAD-S ablation uses) call
 ``tf.contrib.layers.batch_norm``, whose fused kernel feeds the ``n/(n-1)`` (**unbiased**) one.
 """
 
@@ -39,10 +39,12 @@ __all__ = ["TransformNet", "PointNetBackbone"]
 MOVING_VARIANCES = ("unbiased", "biased")
 
 
-def _bessel(moving_variance: str) -> bool:
-    if moving_variance not in MOVING_VARIANCES:
-        raise ValueError(f"moving_variance must be one of {', '.join(MOVING_VARIANCES)}, got {moving_variance!r}")
-    return moving_variance == "unbiased"
+def _unbiased(value: str, key: str = "moving_variance") -> bool:
+    """Whether ``value`` (one of :data:`MOVING_VARIANCES`, the block parameter ``key``) is the
+    n/(n-1) variance: :class:`~prbench.nn.layers.BatchNorm`'s ``bessel``."""
+    if value not in MOVING_VARIANCES:
+        raise ValueError(f"{key} must be one of {', '.join(MOVING_VARIANCES)}, got {value!r}")
+    return value == "unbiased"
 
 
 @BLOCKS.register("transform_net", aliases=["t_net", "tnet"])
@@ -59,7 +61,7 @@ class TransformNet(nn.Module):
                  moving_variance: str = "unbiased"):
         super().__init__()
         self.k = k
-        bessel = _bessel(moving_variance)
+        bessel = _unbiased(moving_variance)
         convs, c = [], k
         for i, w in enumerate(conv_widths):
             if i == 0 and in_kernel > 1:
@@ -114,6 +116,7 @@ class PointNetBackbone(nn.Module):
         super().__init__()
         self.out_dim = out_dim
         widths = list(widths) + [out_dim]
+        _unbiased(tnet_moving_variance, "tnet_moving_variance")     # named as the card names it
         tnet = dict(conv_widths=tnet_conv_widths, fc_widths=tnet_fc_widths, moving_variance=tnet_moving_variance)
         self.input_tnet = TransformNet(3, in_kernel=3, **tnet) if input_transform else None
         convs, c = [], 3

@@ -33,9 +33,9 @@ import torch
 OPTIMIZERS = ("tf_adam", "torch_adam", "adam", "momentum")
 
 
-def _f32(x: float) -> float:
-    """``x`` rounded to float32 (a Python float holds it exactly)."""
-    return float(torch.tensor(x, dtype=torch.float32))
+def _as(x: float, dtype: torch.dtype = torch.float32) -> float:
+    """``x`` rounded to ``dtype`` (a Python float holds a float32 or float64 value exactly)."""
+    return float(torch.tensor(x, dtype=dtype))
 
 
 class TFAdam:
@@ -50,7 +50,7 @@ class TFAdam:
     ``state``, :meth:`step`, :meth:`zero_grad`, :meth:`state_dict` in its format,
     :meth:`load_state_dict`), without subclassing it: each of its methods imports
     ``torch._dynamo`` on first use, 2-3 s of every training process's start on a CPU machine
-    (results/performance.md, "Process start").
+    (results/performance.md, "Process start and the optimiser").
     """
 
     def __init__(self, params: Iterable, lr: float = 1e-3, betas: tuple[float, float] = (0.9, 0.999),
@@ -60,7 +60,7 @@ class TFAdam:
         if not (0.0 <= betas[0] < 1.0 and 0.0 <= betas[1] < 1.0):
             raise ValueError(f"betas must be in [0, 1), got {betas}")
         self.defaults = dict(lr=lr, betas=tuple(betas), eps=eps,
-                             beta1_power=_f32(betas[0]), beta2_power=_f32(betas[1]))
+                             beta1_power=_as(betas[0]), beta2_power=_as(betas[1]))
         params = list(params)
         groups = params if params and isinstance(params[0], dict) else [{"params": params}]
         self.param_groups: list[dict] = []
@@ -123,25 +123,21 @@ class TFAdam:
             if not params:
                 continue      # nothing to update (a skipped step): the powers stay
             # the powers advance in float32, as TF's beta1_power * beta1_t
-            group["beta1_power"] = _f32(group["beta1_power"] * _f32(b1))
-            group["beta2_power"] = _f32(group["beta2_power"] * _f32(b2))
+            group["beta1_power"] = _as(group["beta1_power"] * _as(b1))
+            group["beta2_power"] = _as(group["beta2_power"] * _as(b2))
         return loss
 
     def _apply_adam(self, group: dict, params: list) -> None:
         """ApplyAdam on parameters of one device and dtype, as ``torch._foreach`` ops (one C++ loop
         per operation instead of a Python one per tensor; each is the elementwise operation TF's
         kernel applies, in the same order, so the bits are those of the per-tensor formula)."""
-        dtype, dev = params[0].dtype, params[0].device
-
-        def f(x: float) -> float:  # a scalar as the variable's dtype holds it
-            return float(torch.tensor(x, dtype=dtype))
-
+        dtype = params[0].dtype
         b1, b2 = group["betas"]
         one = torch.tensor(1.0, dtype=dtype)
         # alpha = lr * sqrt(1 - b2^t) / (1 - b1^t), each operation in the variable's dtype
         alpha = float(torch.tensor(group["lr"], dtype=dtype) * torch.sqrt(one - group["beta2_power"])
                       / (one - group["beta1_power"]))
-        one_minus_b1, one_minus_b2 = f(1.0 - f(b1)), f(1.0 - f(b2))
+        one_minus_b1, one_minus_b2 = _as(1.0 - _as(b1, dtype), dtype), _as(1.0 - _as(b2, dtype), dtype)
         for p in params:
             if p not in self.state:
                 self.state[p] = {"m": torch.zeros_like(p, memory_format=torch.preserve_format),
@@ -157,7 +153,7 @@ class TFAdam:
         torch._foreach_mul_(d, one_minus_b2)
         torch._foreach_add_(vs, d)
         den = torch._foreach_sqrt(vs)                       # w -= (m * alpha) / (sqrt(v) + eps)
-        torch._foreach_add_(den, f(group["eps"]))
+        torch._foreach_add_(den, _as(group["eps"], dtype))
         d = torch._foreach_mul(ms, alpha)
         torch._foreach_div_(d, den)
         torch._foreach_sub_(params, d)
