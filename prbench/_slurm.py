@@ -2,7 +2,7 @@
 
 :class:`CellJob` is submitit-checkpointable: on preemption or time-out Slurm sends SIGUSR2, the job
 turns it into the training engine's SIGTERM (finish the step, write a checkpoint), and submitit
-requeues ``CellJob()(spec)``, which resumes from that checkpoint (``train()`` resumes by default).
+requeues ``CellJob(cell)(spec)``, which resumes from that checkpoint (``train()`` resumes by default).
 :func:`submit_and_collect` submits the runs not yet queued, records each job in ``<run>/job.json``,
 and returns at once (printing the job ids) or waits with a progress bar (``--wait``).
 """
@@ -31,10 +31,14 @@ POLL_SECONDS = 5.0
 
 
 class CellJob(submitit.helpers.Checkpointable):
-    """One run trained and evaluated (:func:`prbench.launch.train_cell`), requeued on preemption."""
+    """One run trained and evaluated by ``cell`` (the launcher hands it :func:`prbench.launch.train_cell`:
+    pickled by name, so the job imports it; this module never imports the launcher), requeued on
+    preemption."""
+
+    def __init__(self, cell):
+        self.cell = cell
 
     def __call__(self, spec):
-        from .launch import train_cell
         from .train import TrainingInterrupted
         from .train.distributed import _Signals
 
@@ -52,7 +56,7 @@ class CellJob(submitit.helpers.Checkpointable):
 
         signal.signal(usr, preempted)
         try:
-            return train_cell(spec)
+            return self.cell(spec)
         except TrainingInterrupted:
             if asked and callable(requeue):
                 requeue(usr, None)
@@ -62,7 +66,7 @@ class CellJob(submitit.helpers.Checkpointable):
 
     def checkpoint(self, spec):
         """Requeue the same job: the run folder holds the checkpoint it resumes from."""
-        return submitit.helpers.DelayedSubmission(CellJob(), spec)
+        return submitit.helpers.DelayedSubmission(CellJob(self.cell), spec)
 
 
 def executor(launcher, folder: Path):
@@ -89,8 +93,8 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def submit_and_collect(launcher, args, store, runner, pairs, busy) -> bool:
-    """Submit a job for each (spec, plan) of ``pairs``; True when nothing is left to wait for."""
+def submit_and_collect(launcher, args, store, runner, pairs, busy, cell) -> bool:
+    """Submit a job running ``cell`` for each (spec, plan) of ``pairs``; True when nothing is left to wait for."""
     from tqdm.auto import tqdm
 
     folder = store.results_dir / "jobs"
@@ -102,7 +106,7 @@ def submit_and_collect(launcher, args, store, runner, pairs, busy) -> bool:
             e = plan.experiment
             run_ = plan.run if plan.run is not None else runner.open(e, e.card(), plan.identity)
             ex.update_parameters(name=f"prbench-{spec.method}-{spec.run_id[:6]}")
-            job = ex.submit(CellJob(), spec)
+            job = ex.submit(CellJob(cell), spec)
             write_job(run_.path, {"job_id": str(job.job_id), "cluster": launcher.slurm["executor"],
                                   "folder": str(folder), "host": socket.gethostname(), "submitted": _now(),
                                   "state": "submitted", "cell": spec.describe, "run_id": spec.run_id})

@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import yaml
 
+from ._moved import module_getattr
 from .errors import CardError, PrbenchError, UnknownNameError
 from .registry import RegistryError
 
@@ -38,22 +39,8 @@ NOT_INHERITED = ("name", "aliases")
 #: top-level keys of a profile that describe it rather than override the card
 PROFILE_META = ("summary", "description", "synthetic_size", "cpu_threads")
 
-#: Moved to :mod:`prbench.catalog`: ``from prbench.cards import load_card``, the path of scripts
-#: written for earlier versions, still works for this release with a DeprecationWarning that
-#: names the new path; nothing in prbench uses it.
-_MOVED_TO_CATALOG = ("load_card", "profile_names")
-
-
-def __getattr__(name: str) -> Any:
-    if name in _MOVED_TO_CATALOG:
-        import warnings
-
-        warnings.warn(f"prbench.cards.{name} moved to prbench.catalog.{name}: import it from there "
-                      f"(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
-        from . import catalog  # resolved on first use: the catalog imports this module
-
-        return getattr(catalog, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# load_card and profile_names moved to prbench.catalog (prbench/_moved.py)
+__getattr__ = module_getattr(__name__)
 
 
 @dataclass(frozen=True)

@@ -11,21 +11,20 @@ exists the counts come from its measured footprint (:mod:`prbench.data.synthetic
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from .cards import Card
-from .experiment import Experiment
-
-if TYPE_CHECKING:
-    from .runner import Planned, Runner
+from .experiment import Experiment, Planned
 
 
 class Estimates:
     """The estimates of one :class:`~prbench.runner.Runner`'s plans (its store, data and device)."""
 
-    def __init__(self, runner: "Runner"):
+    def __init__(self, runner):
+        """``runner``: the :class:`~prbench.runner.Runner` whose plans these are (its source, store,
+        device and sets); the runner makes its own, so this module does not import it."""
         self.runner = runner
         self._rates: dict | None = None   # (method, profile) -> seconds per step of stored runs
         self._timed: dict = {}            # network, mode, device, threads -> seconds per cloud
@@ -112,10 +111,10 @@ class Estimates:
         import torch
 
         from .embed import resolve_device
-        from .train import Recipe, initial_model
+        from .train import initial_model
         from .train.optim import build_optimizer
 
-        recipe = Recipe.from_card(card)
+        recipe = exp.training_recipe()
         dev = resolve_device(self.runner.device)
         most = recipe.queries_per_batch * recipe.clouds_per_tuple if training else int(card.get("eval.batch_size", 16))
         key = (json.dumps(card.data.get("model"), sort_keys=True, default=str), recipe.num_points, most,
@@ -152,12 +151,10 @@ class Estimates:
         """Seconds to train ``exp`` on this machine: its network's timed training pass
         (:meth:`timed_pass`) times the clouds of a step, the steps of the run and the engine's
         overhead (:meth:`engine_overhead`). None where the steps are unknown."""
-        from .train import Recipe
-
         steps = self.steps(exp, card)
         if not steps:
             return None
-        recipe = Recipe.from_card(card)
+        recipe = exp.training_recipe()
         per_cloud = self.timed_pass(exp, card, training=True)
         return per_cloud * recipe.queries_per_batch * recipe.clouds_per_tuple * steps * self.engine_overhead(exp.profile)
 
@@ -185,10 +182,10 @@ class Estimates:
         return per_cloud * sum(counts[d] * n for d, n in passes.items())
 
     def steps(self, exp: Experiment, card: Card) -> int | None:
-        tr = card.data.get("train", {})
+        """The optimiser steps of training ``exp`` (its recipe's epochs of whole batches)."""
+        r = exp.training_recipe()
         n = self.training_queries(exp.protocol)
         if n is None:
             return None
-        limit = tr.get("max_queries_per_epoch") or n
-        per_epoch = min(n, limit) // max(1, int(tr.get("queries_per_batch", 1)))
-        return int(per_epoch * int(tr.get("epochs", 1)))
+        per_epoch = min(n, r.max_queries_per_epoch or n) // r.queries_per_batch
+        return int(per_epoch * r.epochs)

@@ -1,6 +1,7 @@
 """An experiment, resolved once: a method card with its ``--set`` overrides, a protocol, a profile
-and a seed (or a weights file to evaluate), its card loaded and checked, and its loss and miner
-resolved to the calls they make (:class:`prbench.specs.CallSpec`). The command line builds it with
+and a seed (or a weights file to evaluate), its card loaded and checked, its training recipe read
+(:class:`prbench.train.Recipe`), and its loss and miner resolved to the calls they make
+(:class:`prbench.specs.CallSpec`). The command line builds it with
 :func:`experiment`; the runner, the launchers' jobs and the engine take it as it is, so nothing
 below re-reads YAML or ``--set`` text (``tests/test_resolved_once.py``).
 """
@@ -9,13 +10,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Iterable
 
 from .cards import Card
 from .catalog import load_card
 from .specs import CallSpec
 
-__all__ = ["Experiment", "experiment", "default_profile"]
+if TYPE_CHECKING:
+    from .store import RunFolder
+    from .train.recipe import Recipe
+
+__all__ = ["Experiment", "Planned", "experiment", "default_profile"]
 
 # The profiles (their names, the synthetic tree and the CPU threads of each) are the catalog's,
 # read from methods/_profiles.yaml: prbench.catalog.profile(name), profile_names().
@@ -43,11 +48,13 @@ class Experiment:
     weights_sha256: str = ""
     widths: tuple[str, ...] = ()
     weights_source: str = ""          # where the weights came from (Weights.describe_source)
-    # resolved once by experiment(): the card (profile, overrides, widths applied) and the loss
-    # it trains with, checked against the loss's signature (not part of equality: derived)
+    # resolved once by experiment(): the card (profile, overrides, widths applied), its training
+    # recipe, and the loss and miner it trains with, checked against their signatures (not part
+    # of equality: derived)
     resolved: Card | None = field(default=None, compare=False, repr=False)
     loss: CallSpec | None = field(default=None, compare=False, repr=False)
     miner: Any = field(default=None, compare=False, repr=False)
+    recipe: Recipe | None = field(default=None, compare=False, repr=False)
 
     def card(self) -> Card:
         """The resolved card (resolved on first use for an Experiment made without experiment())."""
@@ -56,11 +63,41 @@ class Experiment:
                                                            overrides=[*self.overrides, *self.widths]))
         return self.resolved
 
+    def training_recipe(self) -> Recipe:
+        """The card's training recipe, checked (read on first use for an Experiment made without
+        experiment())."""
+        if self.recipe is None:
+            from .train.recipe import Recipe
+
+            object.__setattr__(self, "recipe", Recipe.from_card(self.card()))
+        return self.recipe
+
     def describe(self) -> str:
         extra = f" [{', '.join(self.overrides)}]" if self.overrides else ""
         if self.weights:
             return f"{self.method}{extra} weights {self.weights_sha256[:12]} {self.protocol}/{self.profile}"
         return f"{self.method}{extra} {self.protocol}/{self.profile} seed {self.seed}"
+
+
+@dataclass
+class Planned:
+    """What running an experiment would do (:meth:`prbench.runner.Runner.plan`): reuse a stored run,
+    resume one or train it, with the estimates of :mod:`prbench.estimates`."""
+
+    experiment: Experiment
+    card: Card
+    identity: dict
+    run: RunFolder | None        # the existing run, if any
+    state: str             # "reuse" | "resume" | "train"
+    estimate_s: float | None = None
+    continues: tuple[str, int] | None = None   # "resume" from a shorter run: (its run id, the step)
+    evaluate_s: float | None = None            # --dry-run: seconds to embed what is not evaluated yet
+
+    @property
+    def action(self) -> str:
+        if self.continues and self.state == "resume":
+            return f"resume from {self.continues[0]} (step {self.continues[1]:,})"
+        return self.state
 
 
 def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str] = (), *,
@@ -81,16 +118,18 @@ def experiment(method: str, protocol: str, profile: str, overrides: Iterable[str
     if weights is not None:
         extra = _weights_fields(method, weights, profile)
         seed = 0
-    from .train import check_card, loss_spec, miner_spec
+    from .train import Recipe, check_card, loss_spec, miner_spec
 
     card = load_card("methods", method, profile=profile, overrides=[*ovs, *extra.get("widths", ())])
-    # the loss and the miner resolved once (unknown keys, wrong types, an unknown loss fail now),
-    # then carried as values: the engine builds them as they are
-    spec, miner = loss_spec(card), miner_spec(card)
+    # the recipe, the loss and the miner resolved once (unknown keys, wrong types, an unknown
+    # loss fail now), then carried as values: the engine builds them as they are
+    recipe = Recipe.from_card(card)
+    spec, miner = loss_spec(card), miner_spec(card, recipe)
     if weights is None:
-        check_card(card, spec, miner)   # every recipe, loss and miner value in range, before any data
+        check_card(card, spec, miner, recipe)   # every loss and miner value in range, before any data
     _check_model(card)
-    return Experiment(method, proto, profile, tuple(ovs), int(seed), **extra, resolved=card, loss=spec, miner=miner)
+    return Experiment(method, proto, profile, tuple(ovs), int(seed), **extra, resolved=card, loss=spec, miner=miner,
+                      recipe=recipe)
 
 
 def _weights_fields(method: str, path: str, profile: str) -> dict:

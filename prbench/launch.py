@@ -3,8 +3,9 @@
 ``inline`` (the default) trains them in the command's own process, one after another. ``local``
 runs up to ``--jobs N`` of them at once, each in a fresh process on this machine; ``slurm``
 submits one job per run through submitit (:mod:`prbench._slurm`). A job is :func:`train_cell`: it
-rebuilds a Runner from the plain fields of a :class:`CellSpec` (no torch object is pickled),
-trains the run under its lock (resuming from its last checkpoint) and evaluates it; the command
+takes the command's resolved :class:`~prbench.experiment.Experiment` from its :class:`CellSpec`
+(no torch object is pickled), builds a Runner on the spec's data, store, device and threads,
+checks that it computes the run id the command planned, trains the run under its lock (resuming from its last checkpoint) and evaluates it; the command
 then renders from the stored metrics exactly as inline does. A run already trained, locked by a
 live process, or with a live job recorded in ``<run>/job.json`` is not dispatched again.
 """
@@ -17,6 +18,7 @@ import os
 from dataclasses import dataclass, field
 
 from .errors import PrbenchError
+from .experiment import Experiment
 
 log = logging.getLogger("prbench.launch")
 
@@ -25,7 +27,9 @@ LAUNCHERS = ("inline", "local", "slurm")
 
 @dataclass(frozen=True)
 class CellSpec:
-    """Everything a job needs to rebuild the Runner and the experiment of one run: plain values."""
+    """What a job needs for one run: the experiment as the command resolved it (pickled with its
+    card, recipe, loss and miner: the job reads no YAML and no ``--set`` text), where its data and
+    store are, and how it computes (device, threads)."""
 
     data_root: str
     synthetic: bool
@@ -33,18 +37,25 @@ class CellSpec:
     results: str
     device: str
     threads: int | None
-    method: str
-    protocol: str
-    profile: str
-    overrides: tuple[str, ...]
-    seed: int
+    experiment: Experiment
     run_id: str                        # what the submitting process planned; the job checks it
     datasets: tuple[str, ...] = ()
     untrained: bool = False            # also the untrained baselines (prbench tables' learning table)
-    cards: tuple[str, ...] = ()
-    plugins: tuple[str, ...] = ()
-    describe: str = field(default="", compare=False)
+    cards: tuple[str, ...] = ()        # card folders: the evaluation's dataset cards may come from them
+    plugins: tuple[str, ...] = ()      # imported first: the model's blocks and the loss are registered names
     continue_shorter: bool = True      # False under --retrain: train from scratch (Runner.continue_shorter)
+
+    @property
+    def method(self) -> str:
+        return self.experiment.method
+
+    @property
+    def protocol(self) -> str:
+        return self.experiment.protocol
+
+    @property
+    def describe(self) -> str:
+        return self.experiment.describe()
 
 
 def add_launcher_arguments(p: argparse.ArgumentParser) -> None:
@@ -181,37 +192,31 @@ def parse_minutes(value) -> float:
     return minutes
 
 
-def job_threads(launcher: Launcher, threads: int | None, profile: str) -> int | None:
+def job_threads(launcher: Launcher, threads: int | None, profile) -> int | None:
     """The ``--threads`` a command applies (in itself and in its jobs, so that the run ids agree):
     the given one, else for ``local`` the profile's ``cpu_threads`` or cpu_count // jobs (the
-    jobs do not oversubscribe the cores), for ``slurm`` the profile's or ``--slurm-cpus``."""
+    jobs do not oversubscribe the cores), for ``slurm`` the profile's or ``--slurm-cpus``.
+    ``profile``: the command's :class:`prbench.cards.Profile`."""
     if threads is not None or launcher.inline or os.environ.get("PRBENCH_THREADS"):
         return threads
-    from .catalog import profile as get_profile
-
-    if get_profile(profile).cpu_threads is not None:
+    if profile.cpu_threads is not None:
         return None                    # apply_threads uses the profile's
     if launcher.kind == "local":
         return max(1, (os.cpu_count() or 1) // launcher.jobs)
     return launcher.slurm.get("cpus") or None
 
 
-def cell_specs(args: argparse.Namespace, source, store, plans, *, untrained: bool) -> list[CellSpec]:
-    """One :class:`CellSpec` per (plan, datasets) to train (weights cells stay in the command)."""
-    import torch
-
+def cell_specs(args: argparse.Namespace, runner, plans, *, untrained: bool) -> list[CellSpec]:
+    """One :class:`CellSpec` per (plan, datasets) to train (weights cells stay in the command), on
+    ``runner``'s data, store, device and threads."""
     from .store import run_id_of
 
-    out = []
-    for plan, datasets in plans:
-        e = plan.experiment
-        out.append(CellSpec(str(source.root), bool(source.synthetic), source.size, str(store.results_dir),
-                            str(args.device), torch.get_num_threads(), e.method, e.protocol, e.profile,
-                            tuple(e.overrides), int(e.seed), run_id_of(plan.identity), tuple(sorted(datasets)),
-                            untrained, tuple(getattr(args, "cards", ()) or ()),
-                            tuple(getattr(args, "plugin", ()) or ()), e.describe(),
-                            not getattr(args, "retrain", False)))
-    return out
+    source = runner.source
+    return [CellSpec(str(source.root), bool(source.synthetic), source.size, str(runner.store.results_dir),
+                     str(args.device), runner.threads, plan.experiment, run_id_of(plan.identity),
+                     tuple(sorted(datasets)), untrained, tuple(getattr(args, "cards", ()) or ()),
+                     tuple(getattr(args, "plugin", ()) or ()), not getattr(args, "retrain", False))
+            for plan, datasets in plans]
 
 
 def train_cell(spec: CellSpec) -> dict:
@@ -220,11 +225,11 @@ def train_cell(spec: CellSpec) -> dict:
 
     from .data.sources import resolve_source
     from .runner import Runner
-    from .experiment import experiment
-    from .store import RunStore, execution, run_id_of
+    from .provenance import execution
+    from .store import RunStore, run_id_of
 
     if spec.threads:
-        torch.set_num_threads(spec.threads)
+        torch.set_num_threads(spec.threads)     # the job's one setting of its threads
     if spec.cards:
         from .catalog import rescan_cards
         from .paths import add_card_root
@@ -238,12 +243,13 @@ def train_cell(spec: CellSpec) -> dict:
         import_plugin_modules(spec.plugins)
     source = resolve_source(spec.data_root, synthetic=spec.synthetic, size=spec.size or "cpu")
     store = RunStore(spec.results)
-    runner = Runner(source, store, device=spec.device, progress=False, continue_shorter=spec.continue_shorter)
-    exp = experiment(spec.method, spec.protocol, spec.profile, spec.overrides, seed=spec.seed)
+    runner = Runner(source, store, device=spec.device, progress=False, continue_shorter=spec.continue_shorter,
+                    threads=spec.threads)
+    exp = spec.experiment
     rid = run_id_of(runner.identity(exp))
     if rid != spec.run_id:
         raise PrbenchError(f"the job for {spec.describe} computes run {rid}, the command planned {spec.run_id}: "
-                           f"it computes otherwise ({execution(spec.device)}) than the submitting process",
+                           f"it computes otherwise ({execution(spec.device, spec.threads)}) than the submitting process",
                            hint="pass --device and --threads explicitly, or submit from a machine of the "
                                 "jobs' kind (the device and CPU threads are part of a run's identity)")
     run_ = runner.ensure_trained(exp)
@@ -333,7 +339,7 @@ def dispatch(launcher: Launcher, args, runner, store, source, needed, *, untrain
     # the longest first, so that the last job to start is a short one (the jobs end closer
     # together); one with no estimate (no finished run of its method) counts as the longest
     todo.sort(key=lambda t: -(float("inf") if t[0].estimate_s is None else t[0].estimate_s))
-    specs = cell_specs(args, source, store, todo, untrained=untrained)
+    specs = cell_specs(args, runner, todo, untrained=untrained)
     if launcher.kind == "local":
         if specs:
             print(f"training {len(specs)} run{'s' if len(specs) != 1 else ''}, up to {launcher.jobs} at once "
@@ -347,7 +353,8 @@ def dispatch(launcher: Launcher, args, runner, store, source, needed, *, untrain
         return True                    # a busy run: the command's own loop waits for its lock
     from . import _slurm
 
-    return _slurm.submit_and_collect(launcher, args, store, runner, list(zip(specs, [p for p, _ in todo])), busy)
+    return _slurm.submit_and_collect(launcher, args, store, runner, list(zip(specs, [p for p, _ in todo])), busy,
+                                     train_cell)
 
 
 def run_in_use(store, plan) -> bool:

@@ -30,7 +30,7 @@ Whatever the mode, :func:`fingerprint` says what is in force, including a *kerne
 hash of a few fixed computations through the kernels a training step uses (seeded ``randn``,
 matrix products of a network's shapes, a batched product, softmax, exp, log, sigmoid, reductions).
 Two processes with the same probe computed those bits identically; the probe is part of a CPU
-run's identity (:func:`prbench.store.execution`), so a run made on another numeric platform is never
+run's identity (:func:`prbench.provenance.execution`), so a run made on another numeric platform is never
 reused as the one asked for, and ``prbench runs --show`` and the tables' captions name it.
 """
 
@@ -203,7 +203,7 @@ def fingerprint() -> dict:
 
 
 def identity_part() -> dict:
-    """What of :func:`fingerprint` decides a CPU run's bits (for :func:`prbench.store.execution`):
+    """What of :func:`fingerprint` decides a CPU run's bits (for :func:`prbench.provenance.execution`):
     the mode, ATen's capability and the probe. The probe is what decides; the other two say in
     words what the probe is of."""
     fp = fingerprint()

@@ -7,6 +7,11 @@ that a card's model (its blocks, or its own ``model.class``), loss and miner com
 its distribution (name and version, where it is installed as one) and a hash of its Python source.
 Editing a plugin's block or loss gives its runs a new identity; a run of built-ins records nothing
 here, so an installed plugin never re-keys the runs that do not use it.
+
+How a run computes enters its identity too (:func:`execution`: the device, the CPU threads, the
+numeric platform of the kernels, torch), and what it ran on is kept beside it in the manifest
+(:func:`environment`); :func:`describe_execution` and :func:`describe_run_execution` say it in
+words for ``prbench runs`` and the tables' captions.
 """
 
 from __future__ import annotations
@@ -15,10 +20,13 @@ import hashlib
 import importlib.util
 import json
 import os
+import platform
 import sys
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
+
+from . import __version__
 
 #: top-level packages whose code is prbench's or the platform's (covered by the numerics version
 #: and the execution record), never recorded as a plugin
@@ -126,3 +134,81 @@ def describe(plugins: dict | None) -> str:
 
 
 __all__ = ["NOT_PLUGINS", "plugin_code", "package_record", "describe"]
+
+
+# -- how a run computes ----------------------------------------------------------------------------
+
+def environment(device: str | None = None) -> dict:
+    env = {"python": platform.python_version(), "platform": platform.platform(),
+           "machine": platform.machine(), "cpu_count": os.cpu_count(), "prbench": __version__}
+    if "torch" in sys.modules or device:
+        import torch
+
+        from .numerics import fingerprint
+
+        env["torch"] = torch.__version__
+        env["threads"] = torch.get_num_threads()
+        env["numerics"] = fingerprint()
+        if device and device.startswith("cuda") and torch.cuda.is_available():
+            env["gpu"] = torch.cuda.get_device_name(0)
+    if device:
+        from .embed import resolve_device
+
+        env["device"] = str(resolve_device(device))     # "auto" says nothing of where it ran
+    return env
+
+
+def execution(device: str | None = None, threads: int | None = None) -> dict:
+    """How a training run computes, as far as it changes the numbers: the device kind, on a CPU
+    the intra-op thread count (the reduction order of every summed kernel follows it: the same
+    seed on 1 and 2 threads gives another trajectory, ``tests/test_store.py``) and the numeric
+    platform of its kernels (:func:`prbench.numerics.identity_part`: mode, ATen's capability, the
+    kernel probe), on CUDA the GPU model, and the torch version. Part of the run identity, so a run made another way is never
+    reused as the one asked for. ``threads``: the count the command set (torch's now, if None)."""
+    import torch
+
+    from .embed import resolve_device
+
+    from .numerics import identity_part
+
+    dev = resolve_device(device)
+    out: dict = {"device": dev.type, "torch": torch.__version__.split("+")[0]}
+    if dev.type == "cpu":
+        out["threads"] = int(threads) if threads is not None else torch.get_num_threads()
+        out["numerics"] = identity_part()
+    elif dev.type == "cuda":
+        out["gpu"] = torch.cuda.get_device_name(dev)
+    return out
+
+
+def describe_execution(ex: dict | None) -> str:
+    """A run identity's ``execution`` in words: ``cpu x1 thread, torch 2.13.0, numerics portable
+    (ATen AVX2, kernel probe 1a2b3c4d5e)``; what ``prbench runs`` and the tables' captions print."""
+    if not ex:
+        return "not in its identity (older run)"
+    where = ex.get("device", "?")
+    if "threads" in ex:
+        where += f" x{ex['threads']} thread{'s' if ex['threads'] != 1 else ''}"
+    if ex.get("gpu"):
+        where += f" ({ex['gpu']})"
+    where += f", torch {ex.get('torch', '?')}"
+    num = ex.get("numerics")
+    if num:
+        where += f", numerics {num.get('mode', '?')} (ATen {num.get('aten', '?')}, kernel probe {num.get('probe', '?')})"
+    elif ex.get("device") == "cpu":
+        where += ", numerics not recorded (older run)"
+    return where
+
+
+def describe_run_execution(run) -> str:
+    """What a stored run was made on, in words, for ``prbench runs`` and the tables' captions:
+    :func:`describe_execution` of its identity; a run of given weights trained nothing here (its
+    identity is the weights file), so it says so and where it was evaluated."""
+    ex = (run.manifest.get("identity") or {}).get("execution")
+    if ex:
+        return describe_execution(ex)
+    env = run.manifest.get("environment") or {}
+    where = f"{env.get('device', '?')}, torch {env.get('torch', '?')}"
+    if run.given_weights:
+        return f"weights given, not trained here; evaluated on {where}"
+    return f"{where} (not in its identity: older run)"

@@ -24,6 +24,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Iterator
 
+from ._moved import module_getattr
 from .errors import PrbenchError, UnknownNameError
 
 __all__ = [
@@ -31,20 +32,8 @@ __all__ = [
     "natural_key",
 ]
 
-#: Moved to :mod:`prbench.catalog`: ``from prbench.registry import BLOCKS, LOSSES, ...``, the path
-#: of plugins written for earlier versions, still works for this release with a DeprecationWarning
-#: that names the new path; nothing in prbench uses it.
-_MOVED_TO_CATALOG = ("METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES")
-
-
-def __getattr__(name: str) -> Any:
-    if name in _MOVED_TO_CATALOG:
-        warnings.warn(f"prbench.registry.{name} moved to prbench.catalog.{name}: import it from there "
-                      f"(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
-        from . import catalog  # resolved on first use: the catalog imports this module
-
-        return getattr(catalog, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# names moved to prbench.catalog: resolved for this release with a warning (prbench/_moved.py)
+__getattr__ = module_getattr(__name__)
 
 
 class RegistryError(PrbenchError):

@@ -71,6 +71,10 @@ COLUMNS = ["cell", "kind", "method", "dataset", "protocol", "profile", "seed", "
 #: the evaluation set of the method cells (one per method, the baseline protocol's main set)
 DATASET = "oxford"
 RELEASED_MODELS = ("pointnetvlad", "pcan", "lpd", "minkloc")
+#: the CPU threads the method cells run on unless --threads or PRBENCH_THREADS says otherwise:
+#: a different intra-op split changes the float reductions and so the training trajectory
+#: (measured: pn_vlad at smoke, 36.46 with 2 busy threads, 40.03 with one)
+REFERENCE_THREADS = 1
 
 
 def platform_key(execution: dict | None) -> str:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -20,9 +19,10 @@ import numpy as np
 
 from .cards import Card
 from .errors import PrbenchError
-from .experiment import Experiment
+from .experiment import Experiment, Planned
 from .atomic import atomic_save
-from .store import (STATUS_TRAINED, STATUS_WEIGHTS, RunFolder, RunStore, environment, execution, run_identity,
+from .provenance import environment, execution
+from .store import (STATUS_TRAINED, STATUS_WEIGHTS, RunFolder, RunStore, run_identity,
                     weights_identity)
 
 log = logging.getLogger("prbench.run")
@@ -32,36 +32,21 @@ log = logging.getLogger("prbench.run")
 PENDING_DATA = "synthetic tree not generated yet"
 
 
-@dataclass
-class Planned:
-    experiment: Experiment
-    card: Card
-    identity: dict
-    run: RunFolder | None        # the existing run, if any
-    state: str             # "reuse" | "resume" | "train"
-    estimate_s: float | None = None
-    continues: tuple[str, int] | None = None   # "resume" from a shorter run: (its run id, the step)
-    evaluate_s: float | None = None            # --dry-run: seconds to embed what is not evaluated yet
-
-    @property
-    def action(self) -> str:
-        if self.continues and self.state == "resume":
-            return f"resume from {self.continues[0]} (step {self.continues[1]:,})"
-        return self.state
-
-
 class Runner:
     """Trains and evaluates experiments on one benchmark tree, into one run store."""
 
     def __init__(self, source, store: RunStore | None, *, device: str | None = "auto", progress: bool = True,
-                 checkpoint_minutes: float = 10.0, continue_shorter: bool = True, dry_run: bool = False):
+                 checkpoint_minutes: float = 10.0, continue_shorter: bool = True, dry_run: bool = False,
+                 threads: int | None = None):
         """``store`` may be None for a runner that only serves the data sets (``prbench train --out``).
         ``continue_shorter``: a run not yet started continues from the newest checkpoint of a stored
         run that differs from it only in fewer ``train.epochs`` (:meth:`RunStore.shorter`), the same
         steps it would take from scratch; False trains from scratch (``--retrain``).
         ``dry_run``: plans only: the sets are built in memory from the CSVs (no cache file, no points
         check), and a ``pending`` source (a synthetic tree not generated yet) is planned from its
-        measured footprint (:mod:`prbench.data.synthetic.footprint`)."""
+        measured footprint (:mod:`prbench.data.synthetic.footprint`).
+        ``threads``: the CPU threads the command set (``apply_threads``), carried into every run
+        identity and every launcher job as a value (torch's count now, if None)."""
         self.source = source
         self.dry_run = dry_run
         self.continue_shorter = continue_shorter
@@ -69,6 +54,11 @@ class Runner:
         self.device = device
         self.progress = progress
         self.checkpoint_minutes = checkpoint_minutes
+        if threads is None:
+            import torch
+
+            threads = torch.get_num_threads()
+        self.threads = int(threads)
         self.last_result = None       # the TrainResult of the last training ensure_trained did
         self._training: dict[str, Any] = {}
         self._validation: dict[str, Any] = {}
@@ -121,7 +111,7 @@ class Runner:
         # a pending tree has no hash yet: an identity that matches no stored run
         data_hash = PENDING_DATA if getattr(self.source, "pending", False) else self.training_set(exp.protocol).data_hash
         return run_identity(card.data, protocol=exp.protocol, profile=exp.profile, data_hash=data_hash,
-                            seed=exp.seed, execution=execution(self.device),
+                            seed=exp.seed, execution=execution(self.device, self.threads),
                             plugins=plugin_code(card, exp.loss, exp.miner))
 
     def plan(self, exp: Experiment, *, time_steps: bool = False) -> Planned:
@@ -217,6 +207,7 @@ class Runner:
             return run
         if resume and not run.checkpoint_steps():
             self._continue_shorter(card, run)
+        self._check_threads()
         log.info("training %s -> %s", exp.describe(), run.path)
         t0 = time.perf_counter()
         try:
@@ -224,7 +215,7 @@ class Runner:
                            validation_set=self.validation_set(exp.protocol), device=self.device,
                            seed=exp.seed, resume=resume, progress=self.progress,
                            checkpoint_minutes=self.checkpoint_minutes, max_steps=max_steps,
-                           loss=exp.loss, miner=exp.miner)   # resolved once, by experiment()
+                           loss=exp.loss, miner=exp.miner, recipe=exp.training_recipe())   # resolved once
         except PrbenchError as e:      # e.g. a full disk: say what the run folder holds now
             self._discard_unstarted(run)
             saved = run.checkpoint_steps()
@@ -250,6 +241,18 @@ class Runner:
         self._model_cache = (run.path, result.model)
         self.last_result = result
         return run
+
+    def _check_threads(self) -> None:
+        """The run's identity says ``self.threads``: a CPU run trains on exactly that many."""
+        import torch
+
+        from .embed import resolve_device
+
+        if resolve_device(self.device).type == "cpu" and torch.get_num_threads() != self.threads:
+            raise PrbenchError(f"this Runner's runs are identified as trained on {self.threads} CPU thread(s), "
+                               f"but torch uses {torch.get_num_threads()} now",
+                               hint=f"torch.set_num_threads({self.threads}) first, or make the Runner with "
+                                    f"threads={torch.get_num_threads()}")
 
     def _discard_unstarted(self, run: RunFolder) -> None:
         """A run whose training failed before its first checkpoint holds nothing to resume: its
@@ -380,11 +383,9 @@ class Runner:
                     return stored
             except (OSError, json.JSONDecodeError):
                 log.warning("%s is unreadable; it will be recomputed", path)
-        card = exp.card()
-        tr = card.data.get("train", {})
-        kw = dict(num_points=int(card.get("model.num_points", 4096)), positives=int(tr.get("positives", 2)),
-                  negatives=int(tr.get("negatives", 8)), queries_per_batch=int(tr.get("queries_per_batch", 1)),
-                  device=resolve_device(self.device))
+        card, r = exp.card(), exp.training_recipe()
+        kw = dict(num_points=r.num_points, positives=r.positives, negatives=r.negatives,
+                  queries_per_batch=r.queries_per_batch, device=resolve_device(self.device))
         with self.store.lock(run):
             trained = fixed_tuple_loss(self._model(self.store.load(run.path), card), ts, self.source.root, **kw)
         untrained = fixed_tuple_loss(initial_model(card, exp.seed), ts, self.source.root, **kw)
@@ -413,7 +414,7 @@ class Runner:
         metrics, _, _ = self._measure(initial_model(card, exp.seed), card, es)
         metrics["untrained"] = "initial running statistics"
         dev = resolve_device(self.device)
-        batches = [b.to(dev) for b in self._calibration_batches(exp, card)]
+        batches = [b.to(dev) for b in self._calibration_batches(exp)]
         # the calibration passes run in training mode, so a dropout (PCAN's attention) draws from
         # torch's global generator: seeded here, the numbers do not depend on what this process
         # ran before (another table's runs, or none in a launcher's job)
@@ -427,18 +428,16 @@ class Runner:
         atomic_write_json(path, metrics)
         return metrics
 
-    def _calibration_batches(self, exp: Experiment, card: Card) -> list:
+    def _calibration_batches(self, exp: Experiment) -> list:
         """20 batches of one training step's size, drawn from the training set with the run's seed."""
         from .data.tuples import CloudStore
 
         ts = self.training_set(exp.protocol)
-        tr = card.data.get("train", {})
-        per_batch = int(tr.get("queries_per_batch", 1)) * (1 + int(tr.get("positives", 2))
-                                                             + int(tr.get("negatives", 8)) + 1)
+        recipe = exp.training_recipe()
+        per_batch = recipe.queries_per_batch * recipe.clouds_per_tuple
         n = min(len(ts.files), per_batch * self.CALIBRATION_BATCHES)
         pick = np.random.default_rng([int(exp.seed), 0xCA11B]).permutation(len(ts.files))[:n]
-        store = CloudStore(self.source.root, [ts.files[i] for i in pick], int(card.get("model.num_points", 4096)),
-                           workers=0, progress=False)
+        store = CloudStore(self.source.root, [ts.files[i] for i in pick], recipe.num_points, workers=0, progress=False)
         clouds = store.get(np.arange(n))
         return [clouds[i:i + per_batch] for i in range(0, n, per_batch) if n - i >= 2]
 

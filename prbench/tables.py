@@ -257,7 +257,7 @@ def made_on(store, runs: Iterable[tuple[str, str]]) -> str:
     their identities with its count): the numeric platform a table's numbers were made on."""
     from collections import Counter
 
-    from .store import describe_run_execution
+    from .provenance import describe_run_execution
 
     seen: Counter = Counter()
     for rid, protocol in runs:
@@ -327,31 +327,6 @@ def measured_lookup(variant_experiments: dict[Variant, list], metrics: dict, dat
     return lookup
 
 
-def recall_curves_figure(curves: list[dict], path, title: str) -> None:
-    """Recall@N for N = 1..25 per dataset, one line per method (the paper's Fig. 5), seaborn."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import pandas as pd
-    import seaborn as sns
-
-    from .atomic import atomic_save
-
-    rows = [{"dataset": c["dataset"], "method": c["method"], "N": n + 1, "recall": r}
-            for c in curves for n, r in enumerate(c["recall_at_n"])]
-    df = pd.DataFrame(rows)
-    sns.set_theme(style="whitegrid", context="paper")
-    g = sns.relplot(data=df, x="N", y="recall", hue="method", col="dataset", kind="line", marker="o",
-                    markersize=3, errorbar="sd", height=2.8, aspect=1.0, facet_kws={"sharey": True})
-    g.set(ylim=(0, 100))           # one scale for every panel: datasets compare at a glance
-    g.set_axis_labels("N (top-N retrieved)", "average recall @N (%)")
-    g.set_titles("{col_name}")
-    g.figure.suptitle(title, y=1.04, fontsize=9)
-    atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
-    plt.close(g.figure)
-
-
 # -- what training adds ---------------------------------------------------------------------------
 
 LEARNING_COLUMNS = ["method", "variant", "overrides", "protocol", "dataset", "profile", "seed",
@@ -404,70 +379,6 @@ def render_learning(rows: Sequence[dict], caption: str) -> str:
         "training step sees (batch statistics). *Gain*: trained minus untrained. *Chance*: the expected AR@1 of "
         "descriptors that carry no information (a random ranking of each database run, the same "
         "skipped queries). The training curve of every run: `figures/training_curves.png`.", ""])
-
-
-def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: str) -> None:
-    """Training loss (mean of each block of steps) and validation loss (epoch ends) of each run,
-    one panel per run (seaborn)."""
-    from .atomic import atomic_save
-
-    g = training_curves_grid(histories, title)
-    if g is None:
-        return
-    import matplotlib.pyplot as plt
-
-    atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=110, bbox_inches="tight"))
-    plt.close(g.figure)
-
-
-def training_curves_grid(histories: Sequence[tuple[str, dict]], title: str):
-    """The seaborn grid behind :func:`training_curves_figure` (None without any loss recorded):
-    at most four panels a row and no more columns than runs, every point marked (a series of one
-    point, a 36-step smoke run's curve, is a marker, not an invisible line) and the title wrapped
-    to the grid's width (a long title had widened a one-panel figure to 70 % white space)."""
-    import textwrap
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import pandas as pd
-    import seaborn as sns
-
-    rows = []
-    for label, h in histories:
-        curve = h.get("curve") or []
-        if curve:
-            rows += [{"run": label, "step": c["step"], "loss": c["loss"], "series": "training"} for c in curve]
-        else:  # runs from before the curve was recorded: the epoch means
-            steps = 0
-            for e in h.get("epochs", []):
-                steps += int(e.get("steps") or 0)
-                if e.get("train_loss") is not None:
-                    rows.append({"run": label, "step": steps, "loss": e["train_loss"], "series": "training"})
-        rows += [{"run": label, "step": v["step"], "loss": v["loss"], "series": "validation"}
-                 for v in h.get("validation", []) if v.get("loss") is not None]
-    if not rows:
-        return None
-    df = pd.DataFrame(rows)
-    runs = df["run"].nunique()
-    sns.set_theme(style="whitegrid", context="paper")
-    series = [s for s in ("training", "validation") if (df["series"] == s).any()]
-    palette = dict(zip(series, sns.color_palette(n_colors=len(series))))
-    # legend=False and one figure legend drawn here: seaborn's add_legend renders the whole grid
-    # twice to measure it (40 % of a 15-panel figure's time)
-    g = sns.relplot(data=df, x="step", y="loss", hue="series", hue_order=series, palette=palette, col="run",
-                    col_wrap=min(4, runs), kind="line", height=2.2 if runs > 1 else 3.0,
-                    aspect=1.3 if runs > 1 else 1.6, facet_kws={"sharey": False, "sharex": False}, marker="o",
-                    markersize=4, legend=False)
-    from matplotlib.lines import Line2D
-
-    g.figure.legend([Line2D([], [], color=palette[s], marker="o", markersize=4) for s in series], series,
-                    title="series", loc="upper left", bbox_to_anchor=(1.0, 0.98), frameon=False, fontsize=7)
-    g.set_axis_labels("optimiser step", "loss")
-    g.set_titles("{col_name}", size=7)
-    chars = max(30, int(g.figure.get_figwidth() * 14))     # about 14 characters an inch at 9 pt
-    g.figure.suptitle("\n".join(textwrap.wrap(title, chars)), y=1.01, va="bottom", fontsize=9)
-    return g
 
 
 # -- the summary that prbench run prints ---------------------------------------------------------

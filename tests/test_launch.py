@@ -176,10 +176,12 @@ def test_slurm_dry_run_and_launcher_card(synthetic_smoke_root, tmp_path, capsys,
 def test_a_job_that_would_make_another_run_than_planned_stops_at_once(synthetic_smoke_root, tmp_path):
     """A job computes its run id again (its device and threads are part of it); where it differs
     from the submitting command's, it trains nothing and says why."""
+    from prbench.experiment import experiment
     from prbench.launch import CellSpec, train_cell
 
-    spec = CellSpec(str(synthetic_smoke_root), True, "smoke", str(tmp_path), "cpu", 1, "pn_vlad", "baseline",
-                    "smoke", ("train.epochs=1",), 0, "000000000000", ("synth-oxford",), describe="pn_vlad test")
+    exp = experiment("pn_vlad", "baseline", "smoke", ["train.epochs=1"])
+    spec = CellSpec(str(synthetic_smoke_root), True, "smoke", str(tmp_path), "cpu", 1, exp, "000000000000",
+                    ("synth-oxford",))
     import torch
 
     threads = torch.get_num_threads()

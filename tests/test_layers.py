@@ -1,5 +1,7 @@
 """The package imports in layers (docs/code-layout.md): no module imports one of a higher layer,
-in-function imports included, and every module has a layer (a new one must be placed)."""
+in-function imports included, no two modules import each other however far round (the import
+graph is a DAG, so every module has a place below all it uses), and every module has a layer (a
+new one must be placed)."""
 
 from __future__ import annotations
 
@@ -12,12 +14,12 @@ ROOT = Path(prbench.__file__).parent
 
 #: docs/code-layout.md, top to bottom: a module may import its own layer and the ones before it
 LAYERS = [
-    ("foundations", {"errors", "atomic", "paths", "progress", "_filelock", "_streams", "numerics"}),
+    ("foundations", {"_moved", "errors", "atomic", "paths", "progress", "_filelock", "_streams", "numerics"}),
     ("registries", {"registry", "cards", "plugins", "catalog", "specs"}),
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "losses", "mining", "weights", "tfbundle", "tfimport"}),
     ("training and evaluation", {"train", "embed", "evaluate"}),
-    ("experiments", {"store", "provenance", "experiment", "estimates", "runner", "tables", "regress", "launch", "_slurm", "_jobs"}),
+    ("experiments", {"store", "provenance", "experiment", "estimates", "runner", "tables", "figures", "regress", "launch", "_slurm", "_jobs"}),
     ("command line", {"cli", "commands"}),
 ]
 
@@ -66,3 +68,66 @@ def test_no_module_imports_a_higher_layer():
             if theirs is not None and mine is not None and theirs > mine:
                 upward.append(f"{module} ({LAYERS[mine][0]}) imports {target} ({LAYERS[theirs][0]}), line {line}")
     assert upward == []
+
+
+def import_graph() -> dict[str, set[str]]:
+    """module -> the prbench modules it imports (module level, in functions and under
+    TYPE_CHECKING: a static drawing of the package), ``from x import name`` read as module ``x``."""
+    modules = {".".join(p.relative_to(ROOT.parent).with_suffix("").parts).removesuffix(".__init__"): p
+               for p in sorted(ROOT.rglob("*.py"))}
+    graph: dict[str, set[str]] = {}
+    for module, path in modules.items():
+        if module == "prbench":
+            continue   # the top level re-exports the public API of every layer, lazily by name
+        graph[module] = set()
+        for target, _ in imports(path):
+            while target and target not in modules:   # prbench.data.sets.TrainingSet -> prbench.data.sets
+                target = target.rpartition(".")[0]
+            if target and target not in (module, "prbench"):
+                graph[module].add(target)
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_two_modules_import_each_other():
+    graph = import_graph()
+    found = circles(graph)
+    arrows = [f"{a} -> {b}" for c in found for a in c for b in sorted(graph[a]) if b in c]
+    assert found == [], "import circles (break them: move the shared part down, or pass it in): " + "; ".join(arrows)
+
+
+def test_the_circle_check_finds_a_circle():
+    """The check above on a drawing with a circle planted (a -> b -> c -> a) and one without."""
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert circles({"a": {"b"}, "b": {"c"}, "c": set()}) == []

@@ -13,9 +13,9 @@ import sys
 import pytest
 
 from prbench.numerics import describe, differing_parts
-from prbench.store import describe_execution
+from prbench.provenance import describe_execution
 
-FINGERPRINT = ("import json, prbench; from prbench.numerics import fingerprint; from prbench.store import execution;"
+FINGERPRINT = ("import json, prbench; from prbench.numerics import fingerprint; from prbench.provenance import execution;"
                "fp = fingerprint(); print(json.dumps({'fp': fp, 'ex': execution('cpu')}))")
 
 

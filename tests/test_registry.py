@@ -143,12 +143,13 @@ def test_the_old_import_paths_warn_and_name_the_catalog():
 
 def test_nothing_in_prbench_imports_a_deprecated_path():
     """Every import of the package, module level and in functions (the layering test's reader)."""
-    from pathlib import Path
-
     from test_layers import ROOT, imports
 
-    moved = {"prbench.registry": {"METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES"},
-             "prbench.cards": {"load_card", "profile_names"}, "prbench.data.tuples": {"progress_enabled"}}
+    from prbench._moved import MOVED
+
+    moved: dict[str, set[str]] = {}
+    for old, name in MOVED:
+        moved.setdefault(old, set()).add(name)
     bad = []
     for path in sorted(ROOT.rglob("*.py")):
         rel = path.relative_to(ROOT).as_posix()

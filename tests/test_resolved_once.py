@@ -1,5 +1,6 @@
 """``--set loss.margin=0.6`` is parsed and checked once (prbench.experiment.experiment) and reaches the
-engine's loss as a value: nothing below the experiment resolves the loss again."""
+engine's loss as a value: nothing below the experiment resolves the loss, the miner or the
+training recipe again."""
 
 from __future__ import annotations
 
@@ -33,6 +34,14 @@ def test_a_set_loss_value_is_resolved_once_and_reaches_the_loss(synthetic_smoke_
         return real_build(name, **params)
 
     monkeypatch.setattr(prbench.train.recipe.LOSSES, "build", recording_build)
+    recipes = []
+    real_recipe = prbench.train.recipe.Recipe.from_card.__func__
+
+    def counting_recipe(cls, card):
+        recipes.append(card.name)
+        return real_recipe(cls, card)
+
+    monkeypatch.setattr(prbench.train.recipe.Recipe, "from_card", classmethod(counting_recipe))
     threads = torch.get_num_threads()
     try:
         results = tmp_path / "res"
@@ -45,6 +54,7 @@ def test_a_set_loss_value_is_resolved_once_and_reaches_the_loss(synthetic_smoke_
     losses = [section for kind, section in calls if kind == "loss"]
     assert len(losses) == 1 and losses[0]["margin"] == 0.6, calls
     assert len([k for k, _ in calls if k == "miner"]) == 1, calls
+    assert recipes == ["pn_vlad"], recipes       # the recipe: read once, by experiment()
     # built twice from the one resolution: checked before any data, then the engine's
     assert [p["margin"] for _, p in built] == [0.6, 0.6], built
     (run_dir,) = [p for p in (results / "runs").glob("*/*/*") if p.is_dir()]

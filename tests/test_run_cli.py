@@ -175,11 +175,12 @@ def test_the_synthetic_tree_follows_the_profile(monkeypatch):
     import argparse
 
     import prbench.data.sources as sources
+    from prbench.catalog import profile as get_profile
     from prbench.commands._common import resolve_data
 
     sizes = []
     monkeypatch.setattr(sources, "resolve_source",
                         lambda root, synthetic, size, generate: sizes.append(size) or sources.Source(Path("x"), synthetic, size))
     for profile in ("paper", "cpu", "smoke", "regress"):
-        resolve_data(argparse.Namespace(data_root=None, synthetic=True), profile)
+        resolve_data(argparse.Namespace(data_root=None, synthetic=True), get_profile(profile))
     assert sizes == ["full", "cpu", "smoke", "smoke"]

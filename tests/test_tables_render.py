@@ -61,7 +61,7 @@ def test_the_training_curves_show_every_point_in_a_figure_the_size_of_its_panels
     unwrapped title setting the width)."""
     from PIL import Image
 
-    from prbench.tables import training_curves_figure, training_curves_grid
+    from prbench.figures import training_curves_figure, training_curves_grid
 
     history = {"curve": [{"step": 32, "loss": 0.51}], "validation": [{"step": 36, "loss": 0.42}]}
     title = ("pn_vlad, baseline/smoke, seed 0, the synthetic stand-in (smoke size), not the real benchmark; "

@@ -46,11 +46,11 @@ def _child(args: argparse.Namespace) -> None:
     from prbench.experiment import experiment
     from prbench.store import RunStore
 
-    apply_threads(1)
+    threads = apply_threads(1)
     fp = fingerprint()
     source = resolve_source(None, synthetic=True, size="smoke")
     store = RunStore(args.results)
-    runner = Runner(source, store, progress=False)
+    runner = Runner(source, store, progress=False, threads=threads)
     (dataset,) = dataset_names([DATASET], synthetic=True)
     methods = args.methods.split(",") if args.methods else METHODS.names()
     out = Path(args.out)

@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..cards import Profile
 
 log = logging.getLogger("prbench.run")
 
@@ -69,8 +73,9 @@ def add_dry_run_argument(p: argparse.ArgumentParser, help: str) -> None:
 
 # -- what they resolve to ---------------------------------------------------------------------------
 
-def resolve_profile(profile: str | None, device: str) -> str:
-    """The profile, and the device checked with it: both before any data is made or read.
+def resolve_profile(profile: str | None, device: str) -> "Profile":
+    """The profile (:class:`prbench.cards.Profile`: its name, synthetic tree and CPU threads),
+    looked up once here, and the device checked with it: both before any data is made or read.
     Without one: ``paper`` with a CUDA device, else ``cpu`` (:func:`prbench.experiment.default_profile`)."""
     from ..catalog import profile as get_profile
     from ..embed import resolve_device
@@ -81,22 +86,18 @@ def resolve_profile(profile: str | None, device: str) -> str:
     if profile is None:
         profile, why = default_profile(device)
         log.info("profile %s: %s (choose with --profile)", profile, why)
-        return profile
-    get_profile(profile)            # an unknown profile fails here, with the valid ones
-    return profile
+    return get_profile(profile)     # an unknown profile fails here, with the valid ones
 
 
-def resolve_data(args: argparse.Namespace, profile: str):
+def resolve_data(args: argparse.Namespace, profile: "Profile"):
     """The benchmark of ``--data-root``/``--synthetic``; the synthetic tree, when none is named, of
     the profile's ``synthetic_size`` (under ``--dry-run`` not generated: a pending source)."""
-    from ..catalog import profile as get_profile
     from ..data.sources import resolve_source
     from ..errors import CardError
 
-    prof = get_profile(profile)
-    size = prof.synthetic_size
+    size = profile.synthetic_size
     if size is None and args.synthetic and not args.data_root:
-        raise CardError(f"profile {profile!r} ({prof.path}) names no synthetic_size, so --synthetic does "
+        raise CardError(f"profile {profile.name!r} ({profile.path}) names no synthetic_size, so --synthetic does "
                         f"not know which tree to use",
                         hint="add synthetic_size: smoke, cpu or full to the profile, or pass --data-root "
                              "with a tree written by prbench synth")
@@ -106,10 +107,11 @@ def resolve_data(args: argparse.Namespace, profile: str):
     return source
 
 
-def apply_threads(threads: int | None, profile: str | None = None, device: str | None = "auto") -> int:
+def apply_threads(threads: int | None, profile: "Profile | None" = None, device: str | None = "auto") -> int:
     """``--threads`` (or ``PRBENCH_THREADS``) for torch's intra-op pool; without either, the
     profile's ``cpu_threads`` on the CPU (one for the reduced profiles: results/performance.md,
-    "Threads"). Returns the thread count now in force."""
+    "Threads"). Set here, once per command; returns the count now in force, which the command
+    hands on as a value (the Runner's run identities, the launchers' jobs)."""
     import os
 
     from ..errors import PrbenchError
@@ -125,15 +127,14 @@ def apply_threads(threads: int | None, profile: str | None = None, device: str |
     import torch
 
     if threads is None:
-        from ..catalog import profile as get_profile
         from ..embed import resolve_device
 
-        default = get_profile(profile).cpu_threads if profile is not None else None
+        default = profile.cpu_threads if profile is not None else None
         if default is None or resolve_device(device).type != "cpu":
             return torch.get_num_threads()
         threads = default
         log.info("%s CPU thread%s (the default of the %s profile; --threads N to choose)",
-                 "one" if threads == 1 else threads, "" if threads == 1 else "s", profile)
+                 "one" if threads == 1 else threads, "" if threads == 1 else "s", profile.name)
     if threads < 1:
         raise PrbenchError(f"{where} must be at least 1, got {threads}")
     torch.set_num_threads(threads)

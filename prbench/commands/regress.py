@@ -87,12 +87,12 @@ def run(args: argparse.Namespace) -> int:
     from ..data.sources import dataset_names
     from ..errors import PrbenchError
     from ..numerics import describe, fingerprint
-    from ..regress import (DATASET, Cell, compare, format_outcomes, method_cell, read_reference,
+    from ..regress import (DATASET, REFERENCE_THREADS, Cell, compare, format_outcomes, method_cell, read_reference,
                            released_cells, released_dir, write_reference)
     from ..runner import Runner
     from ..experiment import experiment
 
-    resolve_profile(args.profile, args.device)
+    prof = resolve_profile(args.profile, args.device)
     if args.tolerance is not None and args.tolerance < 0:
         raise PrbenchError(f"--tolerance must be at least 0, got {args.tolerance}")
     if args.update and args.overrides:
@@ -104,15 +104,14 @@ def run(args: argparse.Namespace) -> int:
     ref_path = _reference_path(args, store)
     reference = read_reference(ref_path) if (ref_path.is_file() or not args.update) else {}
     released = released_dir(args.released)
-    # one thread unless told: a different intra-op split changes the float reductions and so the
-    # training trajectory (measured: pn_vlad at smoke, 36.46 with 2 busy threads, 40.03 with one);
-    # the reference was made on one, whatever the profile
-    apply_threads(args.threads if args.threads is not None or os.environ.get("PRBENCH_THREADS") else 1)
+    # REFERENCE_THREADS unless told, whatever the profile: the reference was made on it
+    threads = apply_threads(args.threads if args.threads is not None or os.environ.get("PRBENCH_THREADS")
+                            else REFERENCE_THREADS)
     if not args.synthetic and args.data_root is None:
         args.synthetic = True          # the method cells run on the synthetic stand-in unless told
-    source = resolve_data(args, args.profile)
+    source = resolve_data(args, prof)
     (dataset,) = dataset_names([DATASET], synthetic=source.synthetic)
-    runner = Runner(source, store, device=args.device, progress=not args.quiet)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet, threads=threads)
 
     t0 = time.perf_counter()
     measured: dict[str, Cell] = {}

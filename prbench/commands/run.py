@@ -90,20 +90,21 @@ def run(args: argparse.Namespace) -> int:
         raise PrbenchError(f"--seeds must be at least 1, got {args.seeds}")
     launcher = launcher_from_args(args)
     wanted = DATASETS.resolve_list(args.datasets) if args.datasets else list(proto["evaluate"])
-    profile = resolve_profile(args.profile, args.device)
+    prof = resolve_profile(args.profile, args.device)   # looked up once; its name is in every run id
+    profile = prof.name
     given = parse_weights(args.weights, methods)
     exps = [experiment(m, proto["name"], profile, args.overrides, loss=args.loss, seed=s)
             for m in methods if m not in given for s in range(args.seeds)]
     exps += [experiment(m, proto["name"], profile, args.overrides, weights=given[m]) for m in methods if m in given]
     exps.sort(key=lambda e: methods.index(e.method))
     store = open_store(args, dry_run=args.dry_run)
-    apply_threads(job_threads(launcher, args.threads, profile), profile, args.device)
+    threads = apply_threads(job_threads(launcher, args.threads, prof), prof, args.device)
 
-    source = resolve_data(args, profile)
+    source = resolve_data(args, prof)
     datasets = dataset_names(wanted, synthetic=source.synthetic)
     runner = Runner(source, store, device=args.device, progress=not args.quiet,
                     continue_shorter=not args.retrain,   # --retrain: from scratch, not from a shorter run
-                    dry_run=args.dry_run)
+                    dry_run=args.dry_run, threads=threads)
     planned = [runner.plan(e, time_steps=args.dry_run) for e in exps]
     if args.retrain:
         planned = [_set_aside(runner, store, p, dry_run=args.dry_run) for p in planned]
@@ -117,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         if not launcher.inline:
             todo = [(p, ds) for p, ds in needed.values() if p.state in ("train", "resume")]
-            print(format_jobs(cell_specs(args, source, store, todo, untrained=False), [p for p, _ in todo], launcher))
+            print(format_jobs(cell_specs(args, runner, todo, untrained=False), [p for p, _ in todo], launcher))
         return 0
 
     t0 = time.perf_counter()

@@ -70,7 +70,7 @@ def _show(store, r, results: str | None) -> int:
 
     from ..numerics import describe
     from ..provenance import describe as plugin_describe
-    from ..store import describe_run_execution
+    from ..provenance import describe_run_execution
 
     m = r.manifest
     status = live_status(store, r)
@@ -109,7 +109,7 @@ def _show(store, r, results: str | None) -> int:
                          f"{x.get('chance_recall_at_1', float('nan')):.2f}"] for d, x in metrics if x],
                        headers=["set", "AR@1%", "AR@1", "AR@1 by chance"]))
     if history:
-        from ..tables import training_curves_figure
+        from ..figures import training_curves_figure
 
         out = r.path / "training_curves.png"
         training_curves_figure([(f"{r.method} [{r.run_id[:6]}]", history)], out,
@@ -146,7 +146,8 @@ def run(args: argparse.Namespace) -> int:
     from ..catalog import METHODS
     from ..errors import UnknownNameError
     from ..paths import default_results_dir
-    from ..store import RunStore, code_identity, describe_run_execution
+    from ..provenance import describe_run_execution
+    from ..store import RunStore, code_identity
 
     store = RunStore(args.results or default_results_dir())
     method = METHODS.canonical(args.method) if args.method else None

@@ -75,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
     from ..launch import cell_specs, dispatch, format_jobs, job_threads, launcher_from_args
     from ..runner import Runner
     from ..store import code_version, run_id_of
-    from ..tables import (caption_for, collect, experiments, load_spec, made_on, measured_lookup,
-                          recall_curves_figure, render, weights_notes)
+    from ..figures import recall_curves_figure
+    from ..tables import caption_for, collect, experiments, load_spec, made_on, measured_lookup, render, weights_notes
 
     names = TABLES.resolve_list(args.tables) if args.tables else TABLES.names()
     if args.seeds < 1:
@@ -85,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
     if args.stored_only and not launcher.inline:
         raise PrbenchError(f"--stored-only trains nothing, so --launcher {launcher.kind} has nothing to launch",
                            hint="drop one of them")
-    profile = resolve_profile(args.profile, args.device)
+    prof = resolve_profile(args.profile, args.device)   # looked up once; its name is in every run id
+    profile = prof.name
     seeds = list(range(args.seeds))
     specs = [load_spec(n) for n in names]
     given = parse_weights(args.weights, protocols=True)
@@ -100,9 +101,9 @@ def run(args: argparse.Namespace) -> int:
                                hint="the weights fill the rows of the published methods (Table 1 baseline, "
                                     "Table 2 refinement); prbench list tables")
     store = open_store(args, dry_run=args.dry_run)
-    apply_threads(job_threads(launcher, args.threads, profile), profile, args.device)
-    source = resolve_data(args, profile)
-    runner = Runner(source, store, device=args.device, progress=not args.quiet, dry_run=args.dry_run)
+    threads = apply_threads(job_threads(launcher, args.threads, prof), prof, args.device)
+    source = resolve_data(args, prof)
+    runner = Runner(source, store, device=args.device, progress=not args.quiet, dry_run=args.dry_run, threads=threads)
 
     # one entry per distinct run (identity), with the union of datasets it is evaluated on
     needed: dict[str, tuple] = {}
@@ -135,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         if not launcher.inline:
             todo = [(p, ds) for p, ds in needed.values() if p.state in ("train", "resume")]
-            print(format_jobs(cell_specs(args, source, store, todo, untrained=True), [p for p, _ in todo], launcher))
+            print(format_jobs(cell_specs(args, runner, todo, untrained=True), [p for p, _ in todo], launcher))
         return 0
 
     t0 = time.perf_counter()
@@ -207,7 +208,8 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
 
     from ..atomic import atomic_write_text
     from ..store import run_id_of
-    from ..tables import LEARNING_COLUMNS, learning_row, made_on, render_learning, training_curves_figure
+    from ..figures import training_curves_figure
+    from ..tables import LEARNING_COLUMNS, learning_row, made_on, render_learning
 
     labels: dict[str, str] = {}     # run id -> the first table label that names it
     for spec in specs:

@@ -55,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     from ..train import train
 
     # every name first, before any work (the card, its blocks and its loss: prbench.experiment.experiment)
-    profile = resolve_profile(args.profile, args.device)
+    prof = resolve_profile(args.profile, args.device)   # looked up once; its name is in every run id
+    profile = prof.name
     exp = experiment(args.method, args.protocol, profile, args.overrides, loss=args.loss, seed=args.seed)
     method, proto, card = exp.method, exp.protocol, exp.card()
     if args.max_steps is not None and args.max_steps < 1:
@@ -66,16 +67,16 @@ def run(args: argparse.Namespace) -> int:
         # every rank would take the run's lock in turn while rank 0 waits for the others to join
         raise PrbenchError("prbench train under torchrun needs --out DIR (the run store's lock admits one process)",
                            hint="torchrun --nproc_per_node N -m prbench.cli train ... --out DIR")
-    apply_threads(args.threads, profile, args.device)
+    threads = apply_threads(args.threads, prof, args.device)
 
     device = resolve_device(args.device)
     progress = not args.quiet
-    source = resolve_data(args, profile)
+    source = resolve_data(args, prof)
     store = None
     if args.out is None:                  # the run store, exactly as prbench run trains (and reuses) it
         store = open_store(args)
     runner = Runner(source, store, device=str(device), progress=progress,
-                    checkpoint_minutes=args.checkpoint_minutes)
+                    checkpoint_minutes=args.checkpoint_minutes, threads=threads)
 
     # SIGINT/SIGTERM: the engine saves a checkpoint first; prbench.cli says where it is
     t0 = time.perf_counter()

@@ -39,6 +39,12 @@ log = logging.getLogger("prbench.data.subsample")
 RULE = "fps-v1"
 
 
+def default_workers() -> int:
+    """Loader worker processes: the cores there are, less one for the model, at most 8."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(0, min(8, n - 1))
+
+
 def farthest_point_indices(points: np.ndarray, count: int) -> np.ndarray:
     """The ``count`` indices farthest point sampling keeps of ``points (N, 3)``, sorted."""
     pts = np.asarray(points, dtype=np.float64)
@@ -183,7 +189,6 @@ def _compute(paths: list[Path], num_points: int, workers: int | None, progress: 
     from tqdm.auto import tqdm
 
     from ..progress import progress_enabled
-    from .tuples import default_workers
 
     workers = default_workers() if workers is None else workers
     data = _Reduce(paths, num_points)

@@ -27,8 +27,10 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
+from .._moved import module_getattr
 from ..progress import progress_enabled as _progress_enabled
 from .files import POINTS_PER_SUBMAP, read_bin
+from .subsample import default_workers
 
 __all__ = [
     "load_cloud", "load_clouds", "CloudStore", "rotation_matrices", "rotate_z",
@@ -40,23 +42,11 @@ __all__ = [
 log = logging.getLogger("prbench.data.tuples")
 
 
-def __getattr__(name: str):
-    if name == "progress_enabled":          # its path of earlier versions
-        import warnings
-
-        warnings.warn("prbench.data.tuples.progress_enabled moved to prbench.progress.progress_enabled "
-                      "(the old path goes in the next release)", DeprecationWarning, stacklevel=2)
-        return _progress_enabled
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# progress_enabled moved to prbench.progress (prbench/_moved.py)
+__getattr__ = module_getattr(__name__)
 
 #: reasons a tuple is faulty (the official code prints FAULTY TUPLE / NO OTHER NEG)
 FAULTS = ("few_positives", "few_negatives", "no_other_negative")
-
-def default_workers() -> int:
-    """Loader worker processes: the cores there are, less one for the model, at most 8."""
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(0, min(8, n - 1))
-
 
 # -- clouds --------------------------------------------------------------------------------------
 

@@ -21,7 +21,7 @@ from ..cards import Card
 from ..errors import PrbenchError
 from ..atomic import atomic_save
 
-from .recipe import model_hash
+from .recipe import model_hash, same_loss
 from .step import _seed_everything
 
 log = logging.getLogger("prbench.train")
@@ -104,6 +104,28 @@ def latest_checkpoint(folder: str | os.PathLike, map_location: Any = "cpu",
                 with contextlib.suppress(OSError):
                     path.rename(path.with_suffix(".corrupt"))
     return None
+
+
+def check_owner(path: Path, state: dict, *, card: Card, card_hash: str, data_hash: str, loss_record: dict,
+                seed: int, out_dir: Path) -> None:
+    """A checkpoint about to be resumed belongs to this run: its card, training data, loss and seed
+    (a :class:`CheckpointError` that names the difference and the way out, otherwise)."""
+    if state.get("card_hash") != card_hash:
+        raise CheckpointError(
+            f"{path} belongs to a run with another card than {card.name!r} "
+            f"(profile {card.profile}, overrides {card.overrides})",
+            hint=f"use another output folder, or --no-resume to start {out_dir} afresh")
+    if state.get("data_hash") != data_hash:
+        raise CheckpointError(f"{path} was trained on other training data (hash "
+                              f"{state.get('data_hash')} != {data_hash})",
+                              hint="use another output folder, or --no-resume")
+    if not same_loss(state.get("loss"), loss_record):
+        raise CheckpointError(f"{path} was trained with another loss ({state['loss'].get('repr')}) "
+                              f"than this run's ({loss_record.get('repr')})",
+                              hint="use another output folder, or --no-resume")
+    if int(state.get("seed", seed)) != seed:
+        raise CheckpointError(f"{path} was trained with seed {state.get('seed')}, not {seed}",
+                              hint="use the same --seed, another output folder, or --no-resume")
 
 
 def _card_from_payload(state: dict) -> Card:

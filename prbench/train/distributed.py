@@ -43,6 +43,17 @@ class _Dist:
             dev = torch.device("cuda", self.local_rank % torch.cuda.device_count())
         return dev
 
+    def wrap(self, model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+        """``model`` in DDP when there is a process group (itself otherwise). Buffers are not
+        broadcast by DDP: the engine broadcasts them at the start of every step (the plain and the
+        chunked path) and before every checkpoint, so the replicas stay identical."""
+        if not self.enabled:
+            return model
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        ids = [device.index] if device.type == "cuda" else None
+        return DDP(model, device_ids=ids, broadcast_buffers=False)
+
     def sum(self, values: Sequence[float], device: torch.device) -> list[float]:
         if not self.enabled:
             return [float(v) for v in values]

@@ -1,15 +1,19 @@
 """The training loop (:func:`train`): epochs of batches, mining refreshes, validation, checkpoints
-on time, at epoch ends and on SIGINT/SIGTERM, resume bit for bit, the history and the log file."""
+on time, at epoch ends and on SIGINT/SIGTERM, resume bit for bit, the history and the log file.
+
+The loop's parts, each a method a reader finds by name: :meth:`_Engine.train_epoch` (the epoch's
+batches), :meth:`~_Engine.iteration` (one batch: sampled, skipped or trained, then what follows a
+step), :meth:`~_Engine.train_batch` (the authors' train op), :meth:`~_Engine.after_step` (the
+curve, the miner's refresh, the validation loss), :meth:`~_Engine.end_epoch` and
+:meth:`~_Engine.checkpoint`; what they record is typed (:mod:`prbench.train.records`)."""
 
 from __future__ import annotations
 
 import contextlib
 import logging
 import os
-import random
 import signal
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -20,113 +24,33 @@ from .. import __version__
 from ..cards import Card
 from ..data.tuples import CloudStore, QueryTuple, epoch_batches, epoch_order, random_angles, rotate_z, sample_tuple
 from ..progress import progress_enabled
-from ..embed import embed_clouds, eval_mode
+from ..embed import embed_clouds
 from ..errors import PrbenchError
 from ..atomic import atomic_write_json, stable_hash
 
-from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, _build_model, _checkpoint_files,
-                         latest_checkpoint, save_checkpoint)
+from .checkpoint import (CHECKPOINT_FORMAT, _build_model, _checkpoint_files, check_owner, latest_checkpoint,
+                         save_checkpoint)
 from .distributed import _Dist, _Signals
 from .logs import _LogFile
 from .optim import build_optimizer
-from .recipe import (Recipe, bn_decay, build_card_miner, build_run_loss, learning_rate, model_hash, same_loss,
+from .recipe import (EpochSchedule, Recipe, bn_decay, build_card_miner, build_run_loss, model_hash,
                      weights_digest)
-from .step import _seed_everything, split_descriptors, train_step
+from .records import (CURVE_STEPS, EpochStats, TrainingCurve, TrainingDiverged, TrainingInterrupted, TrainResult,
+                      rng_states, set_rng_states)
+from .step import _seed_everything, train_step, validation_loss
 
 log = logging.getLogger("prbench.train")
 
 
 _KEEP = 2
-#: the training curve (history.json "curve"): the mean loss of each block of this many steps
-CURVE_STEPS = 32
-
-
-class TrainingDiverged(PrbenchError):
-    """The training loss became NaN or infinite."""
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived; a checkpoint was saved first."""
-
-    def __init__(self, signum: int, checkpoint: Path | None):
-        self.signum = signum
-        self.checkpoint = checkpoint
-        super().__init__(f"interrupted by {signal.Signals(signum).name}; checkpoint {checkpoint}")
-
-
-# -- the engine ----------------------------------------------------------------------------------
-
-@dataclass
-class TrainResult:
-    """What :func:`train` returns: the trained model (eval mode), the final checkpoint, the
-    per-epoch history and the number of optimiser steps taken."""
-
-    model: torch.nn.Module
-    checkpoint: Path | None
-    history: list[dict]
-    steps: int
-    complete: bool = True
-    validation: list[dict] = field(default_factory=list)
-
-
-def _new_epoch_stats() -> dict:
-    return {"loss_sum": 0.0, "steps": 0, "skipped_batches": 0, "faulty_tuples": {}, "clouds": 0,
-            "data_seconds": 0.0, "model_seconds": 0.0, "mining_seconds": 0.0, "validation_seconds": 0.0,
-            "seconds": 0.0, "mining_refreshes": 0}
-
-
-def _rng_states(device: torch.device, sampler: np.random.Generator) -> dict:
-    mt = np.random.get_state()
-    return {
-        "python": random.getstate(),
-        "numpy": [mt[0], torch.from_numpy(np.asarray(mt[1]).astype(np.int64)), int(mt[2]), int(mt[3]),
-                  float(mt[4])],
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
-        "sampler": sampler.bit_generator.state,
-    }
-
-
-def _set_rng_states(states: dict, device: torch.device, sampler: np.random.Generator) -> None:
-    random.setstate(_as_tuple(states["python"]))
-    n = states["numpy"]
-    np.random.set_state((n[0], n[1].numpy().astype(np.uint32), n[2], n[3], n[4]))
-    torch.set_rng_state(states["torch"])
-    if states.get("cuda") is not None and device.type == "cuda":
-        torch.cuda.set_rng_state(states["cuda"], device)
-    sampler.bit_generator.state = states["sampler"]
-
-
-def _as_tuple(x: Any) -> Any:
-    return tuple(_as_tuple(v) for v in x) if isinstance(x, (list, tuple)) else x
-
-
-class _EpochSchedule:
-    """The TF learning-rate schedule, set at the start of each epoch (see :func:`learning_rate`)."""
-
-    def __init__(self, optimizer: torch.optim.Optimizer, recipe: Recipe):
-        self.optimizer = optimizer
-        self.recipe = recipe
-        self.epoch = 0
-        self.set_epoch(0)
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-        for group in self.optimizer.param_groups:
-            group["lr"] = learning_rate(self.recipe, self.epoch)
-
-    def state_dict(self) -> dict:
-        return {"epoch": self.epoch, "lr": learning_rate(self.recipe, self.epoch)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.set_epoch(state["epoch"])
 
 
 class _Engine:
     def __init__(self, card: Card, training_set, data_root, out_dir, *, validation_set, device,
-                 seed, resume, progress, checkpoint_minutes, max_steps, loss, miner=None):
+                 seed, resume, progress, checkpoint_minutes, max_steps, loss, miner=None,
+                 recipe: Recipe | None = None):
         self.card = card
-        self.recipe = Recipe.from_card(card)
+        self.recipe = recipe if recipe is not None else Recipe.from_card(card)
         self.ts = training_set
         self.vs = validation_set
         self.data_root = Path(data_root)
@@ -174,28 +98,18 @@ class _Engine:
             bns = self.raw_model.batch_norms(scheduled=False) if hasattr(self.raw_model, "batch_norms") else []
             for m in bns:
                 m.momentum = 1.0 - r.bn_unscheduled
-        if self.dist.enabled:
-            from torch.nn.parallel import DistributedDataParallel as DDP
-
-            ids = [self.device.index] if self.device.type == "cuda" else None
-            # buffers are broadcast by the engine at the start of every step (both the plain and
-            # the chunked path) and before every checkpoint, so the replicas stay identical
-            self.model = DDP(self.raw_model, device_ids=ids, broadcast_buffers=False)
-        else:
-            self.model = self.raw_model
+        self.model = self.dist.wrap(self.raw_model, self.device)
         params = [p for p in self.raw_model.parameters() if p.requires_grad]
         self.optimizer = build_optimizer(r.optimizer, params, r.lr)
-        self.scheduler = _EpochSchedule(self.optimizer, r)
+        self.scheduler = EpochSchedule(self.optimizer, r)
         self.epoch, self.iteration, self.step = 0, 0, 0
-        self.history: list[dict] = []
-        self.validation: list[dict] = []
-        self.curve: list[dict] = []          # mean training loss every CURVE_STEPS steps
-        self.curve_acc = [0.0, 0]
-        self.stats = _new_epoch_stats()
+        self.history: list[dict] = []        # history.json's epochs (EpochStats.entry)
+        self.validation: list[dict] = []     # {"epoch", "step", "loss"}
+        self.curve = TrainingCurve()
+        self.stats = EpochStats()
         self.complete = False
         self.last_checkpoint: Path | None = None
-        self.last_checkpoint_step = -1
-        self.last_checkpoint_complete = False
+        self.last_checkpoint_step, self.last_checkpoint_complete = -1, False
 
     def restore(self) -> bool:
         """Load the newest good checkpoint of out_dir; True if there was one."""
@@ -216,22 +130,8 @@ class _Engine:
         if found is None:
             return False
         path, state = found
-        if state.get("card_hash") != self.card_hash:
-            raise CheckpointError(
-                f"{path} belongs to a run with another card than {self.card.name!r} "
-                f"(profile {self.card.profile}, overrides {self.card.overrides})",
-                hint=f"use another output folder, or --no-resume to start {self.out_dir} afresh")
-        if state.get("data_hash") != self.data_hash:
-            raise CheckpointError(f"{path} was trained on other training data (hash "
-                                  f"{state.get('data_hash')} != {self.data_hash})",
-                                  hint="use another output folder, or --no-resume")
-        if not same_loss(state.get("loss"), self.loss_record):
-            raise CheckpointError(f"{path} was trained with another loss ({state['loss'].get('repr')}) "
-                                  f"than this run's ({self.loss_record.get('repr')})",
-                                  hint="use another output folder, or --no-resume")
-        if int(state.get("seed", self.seed)) != self.seed:
-            raise CheckpointError(f"{path} was trained with seed {state.get('seed')}, not {self.seed}",
-                                  hint="use the same --seed, another output folder, or --no-resume")
+        check_owner(path, state, card=self.card, card_hash=self.card_hash, data_hash=self.data_hash,
+                    loss_record=self.loss_record, seed=self.seed, out_dir=self.out_dir)
         self.raw_model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
@@ -239,20 +139,17 @@ class _Engine:
         self.epoch, self.iteration, self.step = state["epoch"], state["iteration"], state["step"]
         self.history = list(state["history"])
         self.validation = list(state.get("validation", []))
-        self.curve = list(state.get("curve", []))
-        self.curve_acc = list(state.get("curve_acc", [0.0, 0]))
-        self.stats = dict(state["epoch_stats"])
+        self.curve = TrainingCurve.from_state(state)
+        self.stats = EpochStats.from_state(state["epoch_stats"])
         self.complete = bool(state.get("complete"))
         rng = state["rng"]
         if len(rng) == self.dist.world:
-            _set_rng_states(rng[self.dist.rank], self.device, self.sampler)
+            set_rng_states(rng[self.dist.rank], self.device, self.sampler)
         else:
             log.warning("%s was written by %d process(es), this run has %d: continuing with fresh "
                         "random states (not bit for bit the uninterrupted run)", path, len(rng), self.dist.world)
             self.sampler = np.random.default_rng([self.seed, 0x5A3D1E, self.dist.rank, self.step])
-        self.last_checkpoint = path
-        self.last_checkpoint_step = self.step
-        self.last_checkpoint_complete = self.complete
+        self._mark_checkpoint(path)
         if self.rank0:
             log.info("resuming from %s (epoch %d, iteration %d, step %d)", path.name, self.epoch,
                      self.iteration, self.step)
@@ -260,28 +157,14 @@ class _Engine:
 
     # -- checkpoints ----------------------------------------------------------------------------
     def checkpoint(self) -> Path:
+        """Write a checkpoint of the step now (rank 0; every rank takes part) and history.json."""
         self.dist.broadcast_buffers(self.raw_model)
-        rng = self.dist.gather_objects(_rng_states(self.device, self.sampler))
+        rng = self.dist.gather_objects(rng_states(self.device, self.sampler))
         # every rank's weights must be the same under DDP: record each replica's digest
         digests = self.dist.gather_objects(weights_digest(self.raw_model))
         path = self.ckpt_dir / f"step-{self.step:09d}.ckpt"
         if self.rank0:
-            payload = {
-                "format": CHECKPOINT_FORMAT, "prbench_version": __version__,
-                "card": self.card.data, "card_name": self.card.name, "card_path": str(self.card.path),
-                "profile": self.card.profile, "overrides": list(self.card.overrides),
-                "card_hash": self.card_hash, "model_hash": model_hash(self.card.data),
-                "data_hash": self.data_hash, "seed": self.seed, "world_size": self.dist.world,
-                "loss": self.loss_record, "miner_spec": self.miner_record,
-                "model": self.raw_model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict(),
-                "miner": self.miner.state_dict() if hasattr(self.miner, "state_dict") else {},
-                "epoch": self.epoch, "iteration": self.iteration, "step": self.step,
-                "history": self.history, "validation": self.validation, "epoch_stats": self.stats,
-                "curve": self.curve, "curve_acc": self.curve_acc,
-                "complete": self.complete, "rng": rng, "replica_digests": digests, "saved_at": time.time(),
-            }
-            save_checkpoint(path, payload)
+            save_checkpoint(path, {**self.payload(), "rng": rng, "replica_digests": digests, "saved_at": time.time()})
             for old in _checkpoint_files(self.ckpt_dir)[_KEEP:]:
                 with contextlib.suppress(OSError):
                     old.unlink()
@@ -289,15 +172,38 @@ class _Engine:
                               {"card": self.card.name, "profile": self.card.profile, "step": self.step,
                                "loss": self.loss_record, "miner": self.miner_record,
                                "complete": self.complete, "epochs": self.history,
-                               "validation": self.validation, "curve": self.curve,
+                               "validation": self.validation, "curve": self.curve.points,
                                "curve_steps": CURVE_STEPS})
         if self.dist.enabled:
             self.dist.sum([0], self.device)  # nobody runs ahead of a checkpoint being written
-        self.last_checkpoint = path
-        self.last_checkpoint_step = self.step
+        self._mark_checkpoint(path)
+        return path
+
+    def _mark_checkpoint(self, path: Path) -> None:
+        """``path`` holds the state now (written or resumed from); the time checkpoints count from."""
+        self.last_checkpoint, self.last_checkpoint_step = path, self.step
         self.last_checkpoint_complete = self.complete
         self.last_checkpoint_time = time.monotonic()
-        return path
+
+    def payload(self) -> dict:
+        """A checkpoint's contents but the random states: what it belongs to (card, data, seed,
+        loss, miner), the state of the model, optimiser, schedule and miner, and the loop's place
+        and records (format CHECKPOINT_FORMAT; :meth:`restore` reads it back)."""
+        card = self.card
+        return {
+            "format": CHECKPOINT_FORMAT, "prbench_version": __version__,
+            "card": card.data, "card_name": card.name, "card_path": str(card.path),
+            "profile": card.profile, "overrides": list(card.overrides),
+            "card_hash": self.card_hash, "model_hash": model_hash(card.data),
+            "data_hash": self.data_hash, "seed": self.seed, "world_size": self.dist.world,
+            "loss": self.loss_record, "miner_spec": self.miner_record,
+            "model": self.raw_model.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "miner": self.miner.state_dict() if hasattr(self.miner, "state_dict") else {},
+            "epoch": self.epoch, "iteration": self.iteration, "step": self.step,
+            "history": self.history, "validation": self.validation, "epoch_stats": self.stats.state_dict(),
+            **self.curve.state_dict(), "complete": self.complete,
+        }
 
     # -- data -----------------------------------------------------------------------------------
     def load_clouds(self) -> None:
@@ -348,126 +254,120 @@ class _Engine:
                             device=self.device, indices=shards[self.dist.rank],
                             progress=self.progress and self.rank0)
         self.miner.refresh(self.dist.gather_rows(mine, len(self.store)))
-        self.stats["mining_seconds"] += time.perf_counter() - t0
-        self.stats["mining_refreshes"] += 1
+        self.stats.mining_seconds += time.perf_counter() - t0
+        self.stats.mining_refreshes += 1
         if self.rank0:
             log.info("mining: re-embedded %d training submaps (epoch %d, iteration %d)", len(self.store),
                      self.epoch, self.iteration)
 
     def validation_loss(self) -> float | None:
-        """Mean loss on the same validation batches each time (eval mode, no rotation)."""
+        """Mean loss on the same validation batches each time (:func:`~prbench.train.step.validation_loss`)."""
         if self.vstore is None:
             return None
-        r = self.recipe
         t0 = time.perf_counter()
-        rng = np.random.default_rng([self.seed, 0x7A11D])
-        losses = []
-        devices = [self.device] if self.device.type == "cuda" else []
-        with torch.random.fork_rng(devices=devices), eval_mode(self.raw_model):
-            for keys in epoch_batches(rng.permutation(len(self.vs)), r.queries_per_batch):
-                if len(losses) >= r.validation_batches:
-                    break
-                tuples = [sample_tuple(self.vs, int(k), r.positives, r.negatives, rng) for k in keys]
-                if any(isinstance(t, str) for t in tuples):
-                    continue
-                clouds = self.vstore.get(np.concatenate([t.indices() for t in tuples]))
-                desc = self.raw_model(clouds.to(self.device))
-                losses.append(float(self.loss_fn(*split_descriptors(desc, len(tuples), r.positives,
-                                                                    r.negatives))))
-        self.stats["validation_seconds"] += time.perf_counter() - t0
-        return float(np.mean(losses)) if losses else None
+        v = validation_loss(self.raw_model, self.loss_fn, self.vs, self.vstore, self.recipe, self.seed, self.device)
+        self.stats.validation_seconds += time.perf_counter() - t0
+        return v
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self, signals: _Signals) -> TrainResult:
+        """Epochs until the recipe's (or ``max_steps``), then a last checkpoint if the newest is
+        not of this step."""
         from tqdm.auto import tqdm
 
         r = self.recipe
-        world, rank = self.dist.world, self.dist.rank
-        limit = r.max_queries_per_epoch or None
-        per_epoch = len(epoch_batches(epoch_order(len(self.ts), self.seed, 0, limit), r.queries_per_batch)) // world
-        if per_epoch == 0:
+        self.limit = r.max_queries_per_epoch or None
+        self.per_epoch = len(epoch_batches(epoch_order(len(self.ts), self.seed, 0, self.limit),
+                                           r.queries_per_batch)) // self.dist.world
+        if self.per_epoch == 0:
             raise PrbenchError(f"an epoch has no batch: {len(self.ts)} queries"
-                               + (f" (max {limit} per epoch)" if limit else "")
-                               + f", {r.queries_per_batch} per batch, {world} rank(s)")
-        done = self.epoch * per_epoch + self.iteration
+                               + (f" (max {self.limit} per epoch)" if self.limit else "")
+                               + f", {r.queries_per_batch} per batch, {self.dist.world} rank(s)")
+        total = r.epochs * self.per_epoch
         self.last_checkpoint_time = time.monotonic()
-        bar = tqdm(total=r.epochs * per_epoch, initial=min(done, r.epochs * per_epoch), unit="batch",
-                   desc=f"train {self.card.name}", disable=not (progress_enabled(self.progress) and self.rank0),
-                   dynamic_ncols=True)
-        recent: list[float] = []
-        no_sync = getattr(self.model, "no_sync", None) if self.dist.enabled else None
-
-        def agree(ok: bool) -> bool:
-            return self.dist.sum([0.0 if ok else 1.0], self.device)[0] == 0
-
+        self.bar = tqdm(total=total, initial=min(self.epoch * self.per_epoch + self.iteration, total), unit="batch",
+                        desc=f"train {self.card.name}", disable=not (progress_enabled(self.progress) and self.rank0),
+                        dynamic_ncols=True)
+        self.recent: list[float] = []        # the bar's running loss
         try:
-            while self.epoch < r.epochs and not (self.max_steps is not None and self.step >= self.max_steps):
-                self.scheduler.set_epoch(self.epoch)
-                batches = epoch_batches(epoch_order(len(self.ts), self.seed, self.epoch, limit),
-                                        r.queries_per_batch)[rank::world][:per_epoch]
-                t_epoch = time.perf_counter() - self.stats["seconds"]
-                while self.iteration < per_epoch:
-                    i = self.iteration
-                    t0 = time.perf_counter()
-                    self.dist.broadcast_buffers(self.raw_model)  # replicas identical before any use
-                    tuples = self.sample_batch(batches[i])
-                    faulty = isinstance(tuples, str)
-                    if self.dist.sum([1.0 if faulty else 0.0], self.device)[0] > 0:
-                        self.stats["skipped_batches"] += 1
-                        if faulty:
-                            f = self.stats["faulty_tuples"]
-                            f[tuples] = f.get(tuples, 0) + 1
-                        log.debug("epoch %d iteration %d: batch skipped (%s)", self.epoch, i,
-                                  tuples if faulty else "faulty on another rank")
-                    else:
-                        clouds = self.batch_clouds(tuples, self.store, r.rotation)
-                        t1 = time.perf_counter()
-                        value = self.train_batch(clouds, len(tuples), agree=agree, no_sync=no_sync,
-                                                 diverged=lambda v: self._diverged(v, i))
-                        t2 = time.perf_counter()
-                        s = self.stats
-                        s["loss_sum"] += value
-                        s["steps"] += 1
-                        s["clouds"] += len(clouds)
-                        s["data_seconds"] += t1 - t0
-                        s["model_seconds"] += t2 - t1
-                        recent = (recent + [value])[-50:]
-                        self.curve_acc[0] += value
-                        self.curve_acc[1] += 1
-                        if self.step % CURVE_STEPS == 0:
-                            self.curve.append({"step": self.step, "epoch": self.epoch,
-                                               "loss": self.curve_acc[0] / self.curve_acc[1]})
-                            self.curve_acc = [0.0, 0]
-                        if self.miner.due(self.epoch, i):
-                            self.refresh_miner()
-                        if r.validation_every and self.step % r.validation_every == 0 and self.rank0:
-                            v = self.validation_loss()
-                            if v is not None:
-                                self.validation.append({"epoch": self.epoch, "step": self.step, "loss": v})
-                        busy = s["data_seconds"] + s["model_seconds"]
-                        bar.set_postfix(epoch=self.epoch, loss=f"{np.mean(recent):.4f}",
-                                        clouds_s=f"{s['clouds'] / busy:.1f}" if busy > 0 else "-",
-                                        refresh=False)
-                    self.iteration = i + 1
-                    self.stats["seconds"] = time.perf_counter() - t_epoch
-                    bar.update(1)
-                    if self._stop_requested(signals):
-                        break
-                if self.iteration >= per_epoch:
-                    self._end_epoch()  # checkpoints
-                if self.max_steps is not None and self.step >= self.max_steps:
-                    break
+            while self.epoch < r.epochs and not self.reached_max_steps():
+                if self.train_epoch(signals):
+                    self.end_epoch()             # checkpoints
             if not self.complete and self.epoch >= r.epochs:  # e.g. epochs: 0
                 self.complete = True
             if self.last_checkpoint_step != self.step or self.last_checkpoint is None or (
                     self.complete and not self.last_checkpoint_complete):
                 self.checkpoint()
         finally:
-            bar.close()
+            self.bar.close()
         model = self.raw_model
         model.eval()
         return TrainResult(model, self.last_checkpoint, list(self.history), self.step, self.complete,
                            list(self.validation))
+
+    def reached_max_steps(self) -> bool:
+        return self.max_steps is not None and self.step >= self.max_steps
+
+    def train_epoch(self, signals: _Signals) -> bool:
+        """The current epoch's batches from the current iteration on (this rank's share of the
+        epoch's query order, at the epoch's learning rate); True when the epoch is through, False
+        when ``max_steps`` stopped it first."""
+        r, world = self.recipe, self.dist.world
+        self.scheduler.set_epoch(self.epoch)
+        batches = epoch_batches(epoch_order(len(self.ts), self.seed, self.epoch, self.limit),
+                                r.queries_per_batch)[self.dist.rank::world][:self.per_epoch]
+        start = time.perf_counter() - self.stats.seconds
+        while self.iteration < self.per_epoch:
+            self.iteration_on(batches[self.iteration])
+            self.iteration += 1
+            self.stats.seconds = time.perf_counter() - start
+            self.bar.update(1)
+            if self._stop_requested(signals):
+                break
+        return self.iteration >= self.per_epoch
+
+    def iteration_on(self, keys: np.ndarray) -> None:
+        """One batch of query indices: its tuples sampled (with mining), then skipped (a faulty
+        tuple on any rank) or trained on, and what follows a step."""
+        t0 = time.perf_counter()
+        self.dist.broadcast_buffers(self.raw_model)  # replicas identical before any use
+        tuples = self.sample_batch(keys)
+        faulty = isinstance(tuples, str)
+        if self.dist.sum([1.0 if faulty else 0.0], self.device)[0] > 0:
+            self.stats.skipped(tuples if faulty else None)
+            log.debug("epoch %d iteration %d: batch skipped (%s)", self.epoch, self.iteration,
+                      tuples if faulty else "faulty on another rank")
+            return
+        clouds = self.batch_clouds(tuples, self.store, self.recipe.rotation)
+        t1 = time.perf_counter()
+        i = self.iteration
+        value = self.train_batch(clouds, len(tuples), agree=self._agree, no_sync=self._no_sync(),
+                                 diverged=lambda v: self._diverged(v, i))
+        self.stats.stepped(value, len(clouds), t1 - t0, time.perf_counter() - t1)
+        self.after_step(value)
+
+    def after_step(self, value: float) -> None:
+        """After the optimiser's update: the curve, the miner's refresh when due, the validation
+        loss when due (rank 0), the bar's figures."""
+        r, s = self.recipe, self.stats
+        self.recent = (self.recent + [value])[-50:]
+        self.curve.add(value, self.step, self.epoch)
+        if self.miner.due(self.epoch, self.iteration):
+            self.refresh_miner()
+        if r.validation_every and self.step % r.validation_every == 0 and self.rank0:
+            v = self.validation_loss()
+            if v is not None:
+                self.validation.append({"epoch": self.epoch, "step": self.step, "loss": v})
+        rate = s.clouds_per_second
+        self.bar.set_postfix(epoch=self.epoch, loss=f"{np.mean(self.recent):.4f}",
+                             clouds_s=f"{rate:.1f}" if rate is not None else "-", refresh=False)
+
+    def _agree(self, ok: bool) -> bool:
+        """Whether every rank's loss is finite (one allreduce)."""
+        return self.dist.sum([0.0 if ok else 1.0], self.device)[0] == 0
+
+    def _no_sync(self) -> Callable | None:
+        return getattr(self.model, "no_sync", None) if self.dist.enabled else None
 
     def train_batch(self, clouds: torch.Tensor, queries: int, *, agree: Callable[[bool], bool] = bool,
                     no_sync: Callable | None = None, diverged: Callable[[float], None] | None = None) -> float:
@@ -514,43 +414,26 @@ class _Engine:
             self.checkpoint()
         return self.max_steps is not None and self.step >= self.max_steps
 
-    def _end_epoch(self) -> None:
-        r = self.recipe
+    def end_epoch(self) -> None:
+        """The epoch's entry in the history (with the validation loss, rank 0), its log line, the
+        next epoch, and a checkpoint."""
+        r, s = self.recipe, self.stats
         v = self.validation_loss() if self.rank0 else None
-        s = self.stats
-        busy = s["data_seconds"] + s["model_seconds"]
-        entry = {
-            "epoch": self.epoch,
-            "train_loss": s["loss_sum"] / s["steps"] if s["steps"] else None,
-            "validation_loss": v,
-            "steps": s["steps"],
-            "clouds": s["clouds"],
-            "skipped_batches": s["skipped_batches"],
-            "faulty_tuples": dict(s["faulty_tuples"]),
-            "lr": self.optimizer.param_groups[0]["lr"],
-            "bn_decay": bn_decay(r, self.step),
-            "seconds": s["seconds"],
-            "clouds_per_second": s["clouds"] / busy if busy > 0 else None,
-            "seconds_per_step": busy / s["steps"] if s["steps"] else None,
-            "data_seconds": s["data_seconds"],
-            "model_seconds": s["model_seconds"],
-            "mining_seconds": s["mining_seconds"],
-            "mining_refreshes": s["mining_refreshes"],
-            "validation_seconds": s["validation_seconds"],
-        }
+        entry = s.entry(self.epoch, validation_loss=v, lr=self.optimizer.param_groups[0]["lr"],
+                        bn_decay=bn_decay(r, self.step))
         self.history.append(entry)
         if v is not None:
             self.validation.append({"epoch": self.epoch, "step": self.step, "loss": v})
         if self.rank0:
-            share = 100.0 * s["data_seconds"] / busy if busy > 0 else 0.0
+            share = 100.0 * s.data_seconds / s.busy if s.busy > 0 else 0.0
             log.info("epoch %d/%d: train loss %s, validation loss %s, %d steps, %d skipped batches%s, "
                      "%.1f clouds/s, data %.1f%% of step time, %.1f s", self.epoch + 1, r.epochs,
-                     _fmt(entry["train_loss"]), _fmt(v), s["steps"], s["skipped_batches"],
-                     f" ({_faults(s['faulty_tuples'])})" if s["faulty_tuples"] else "",
-                     entry["clouds_per_second"] or 0.0, share, s["seconds"])
+                     _fmt(entry["train_loss"]), _fmt(v), s.steps, s.skipped_batches,
+                     f" ({s.faults()})" if s.faulty_tuples else "",
+                     entry["clouds_per_second"] or 0.0, share, s.seconds)
         self.epoch += 1
         self.iteration = 0
-        self.stats = _new_epoch_stats()
+        self.stats = EpochStats()
         if self.epoch >= r.epochs:
             self.complete = True
         self.checkpoint()
@@ -568,14 +451,11 @@ def _fmt(v: float | None) -> str:
     return "-" if v is None else f"{v:.4f}"
 
 
-def _faults(f: dict) -> str:
-    return ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in sorted(f.items()))
-
-
 def train(card: Card, training_set, data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
           validation_set=None, device: str | torch.device | None = None, seed: int = 0,
           resume: bool = True, progress: bool = True, checkpoint_minutes: float = 10.0,
-          max_steps: int | None = None, loss: Callable | str | None = None, miner: Any = None) -> TrainResult:
+          max_steps: int | None = None, loss: Callable | str | None = None, miner: Any = None,
+          recipe: Recipe | None = None) -> TrainResult:
     """Train the method of ``card`` (resolved: profile and overrides applied) on ``training_set``.
 
     ``data_root``: the ``benchmark_datasets`` folder the set's files are relative to;
@@ -586,13 +466,15 @@ def train(card: Card, training_set, data_root: str | os.PathLike, out_dir: str |
     ``checkpoint_minutes``: also checkpoint this often within an epoch; ``max_steps``: stop (with a
     checkpoint) after this many optimiser steps in all; ``loss``: a loss name or callable instead of
     the card's, or the card's own loss as :func:`prbench.experiment.experiment` resolved it (a
-    :class:`~prbench.specs.CallSpec`, built as it is); ``miner``: likewise the card's miner. Raises :class:`TrainingDiverged` on a non-finite loss and
-    :class:`TrainingInterrupted` (a ``KeyboardInterrupt``) after SIGINT/SIGTERM, once the checkpoint
-    is written.
+    :class:`~prbench.specs.CallSpec`, built as it is); ``miner``: likewise the card's miner;
+    ``recipe``: the card's training recipe as the experiment checked it (else read from the card).
+    Raises :class:`TrainingDiverged` on a non-finite loss and :class:`TrainingInterrupted` (a
+    ``KeyboardInterrupt``) after SIGINT/SIGTERM, once the checkpoint is written.
     """
     engine = _Engine(card, training_set, data_root, out_dir, validation_set=validation_set,
                      device=device, seed=seed, resume=resume, progress=progress,
-                     checkpoint_minutes=checkpoint_minutes, max_steps=max_steps, loss=loss, miner=miner)
+                     checkpoint_minutes=checkpoint_minutes, max_steps=max_steps, loss=loss, miner=miner,
+                     recipe=recipe)
     log_file = _LogFile(engine.out_dir / "train.log") if engine.rank0 else None
     try:
         engine.setup()

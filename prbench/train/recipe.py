@@ -132,10 +132,10 @@ def loss_spec(card: Card) -> CallSpec:
                         where=f"method card {card.name!r}", key="loss")
 
 
-def miner_spec(card: Card) -> CallSpec | Any:
+def miner_spec(card: Card, recipe: Recipe | None = None) -> CallSpec | Any:
     """The miner of a card's ``train.mining`` section, checked like :func:`loss_spec` (a miner
-    object in the section's name is returned as it is)."""
-    section = dict(Recipe.from_card(card).mining)
+    object in the section's name is returned as it is); ``recipe``: the card's, if already read."""
+    section = dict((recipe or Recipe.from_card(card)).mining)
     if not isinstance(section["name"], str):
         return section["name"]
     return resolve_call(MINERS, "miner", section, explicit=overridden_keys(card.overrides, "train.mining"),
@@ -194,11 +194,11 @@ def build_card_miner(card: Card, spec: Any = None) -> tuple[Any, dict]:
     return build_miner(spec), {"name": None, "object": f"{type(spec).__module__}.{type(spec).__qualname__}"}
 
 
-def check_card(card: Card, loss: CallSpec | None = None, miner: Any = None) -> Recipe:
+def check_card(card: Card, loss: CallSpec | None = None, miner: Any = None, recipe: Recipe | None = None) -> Recipe:
     """Every value of a card's training recipe, loss and miner checked, without data or a model:
-    what ``prbench run``/``train``/``tables`` call before any work starts. ``loss``/``miner``: the
-    calls the card was resolved to (built here, not resolved again)."""
-    recipe = Recipe.from_card(card)
+    what ``prbench run``/``train``/``tables`` call before any work starts. ``loss``/``miner``/
+    ``recipe``: what the card was resolved to (built here, not resolved again)."""
+    recipe = recipe or Recipe.from_card(card)
     build_run_loss(card, loss if loss is not None else loss_spec(card))
     build_card_miner(card, miner)
     return recipe
@@ -215,6 +215,28 @@ def _optional_fraction(v: Any, where: str) -> float | None:
 def learning_rate(recipe: Recipe, epoch: int) -> float:
     """``max(lr · factor^(epoch // every), floor)`` (the TF ``get_learning_rate``)."""
     return max(recipe.lr * recipe.lr_factor ** (epoch // recipe.lr_every), recipe.lr_floor)
+
+
+class EpochSchedule:
+    """The TF learning-rate schedule, set at the start of each epoch (see :func:`learning_rate`); the
+    ``scheduler`` of a checkpoint."""
+
+    def __init__(self, optimizer, recipe: Recipe):
+        self.optimizer = optimizer
+        self.recipe = recipe
+        self.epoch = 0
+        self.set_epoch(0)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(self.recipe, self.epoch)
+
+    def state_dict(self) -> dict:
+        return {"epoch": self.epoch, "lr": learning_rate(self.recipe, self.epoch)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.set_epoch(state["epoch"])
 
 
 def bn_decay(recipe: Recipe, step: int) -> float:

@@ -95,3 +95,28 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+
+
+def validation_loss(model: torch.nn.Module, loss_fn: Callable, vs, vstore, recipe, seed: int,
+                    device: torch.device) -> float | None:
+    """The mean loss of ``model`` (eval mode, no rotation, the random states outside untouched) on
+    the first ``recipe.validation_batches`` whole batches of ``vs`` in an order fixed by ``seed``:
+    the same batches at every call, so the values of one run compare."""
+    from ..data.tuples import epoch_batches, sample_tuple
+    from ..embed import eval_mode
+
+    r = recipe
+    rng = np.random.default_rng([seed, 0x7A11D])
+    losses = []
+    devices = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices), eval_mode(model):
+        for keys in epoch_batches(rng.permutation(len(vs)), r.queries_per_batch):
+            if len(losses) >= r.validation_batches:
+                break
+            tuples = [sample_tuple(vs, int(k), r.positives, r.negatives, rng) for k in keys]
+            if any(isinstance(t, str) for t in tuples):
+                continue
+            clouds = vstore.get(np.concatenate([t.indices() for t in tuples]))
+            desc = model(clouds.to(device))
+            losses.append(float(loss_fn(*split_descriptors(desc, len(tuples), r.positives, r.negatives))))
+    return float(np.mean(losses)) if losses else None

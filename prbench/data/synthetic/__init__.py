@@ -99,7 +99,7 @@ def _layout(name: str):
     cached = _LAYOUTS.get(name)
     if cached is None:
         from .sets import SETS
-        from .world import STYLES, build_layout
+        from .streets import STYLES, build_layout
 
         spec = SETS[name]
         cached = build_layout(STYLES[spec.style], spec.route_full + 300.0, spec.layout_seed, spec.rotation)
