@@ -30,10 +30,11 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import DataError
+from .outcomes import QueryOutcomes
 
 log = logging.getLogger("prbench.evaluate")
 
-__all__ = ["average_recall", "chance_recall", "RecallResult", "PairRecall", "one_percent_threshold"]
+__all__ = ["average_recall", "chance_recall", "RecallResult", "PairRecall", "QueryOutcomes", "one_percent_threshold"]
 
 
 def one_percent_threshold(database_size: int) -> int:
@@ -83,6 +84,7 @@ class RecallResult:
     recall_at_1pct_uncapped: float     # extra: macro average, 1 % cut-off without the 25 cap
     num_neighbors: int = 25
     runs: list[str] | None = None
+    outcomes: QueryOutcomes | None = field(default=None, repr=False)   # per query (prbench.intervals)
 
     @property
     def recall_at_1(self) -> float:
@@ -378,12 +380,16 @@ def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray]
                 Q, S[:, db_off[m]:db_off[m + 1]], rows - g0, qnorm, D64[m], dn64[m], rows, ptr[rows * R + m],
                 all_slots_len[rows, m], idx)
 
+    outcome_ranks = np.full((G, R), -1, np.int32)
+    cutoffs, retrieved = np.zeros(R, np.int64), np.zeros(R, np.int64)
     for m in range(R):
         L = lens_db[m]
         D = D64[m]
         rows, rank, best = rows_of[m], rank_of[m], best_of[m]
         threshold = one_percent_threshold(L)
         k_ret = min(K, L)  # the official code retrieves 25 (fewer only if the run is smaller)
+        outcome_ranks[rows, m] = rank
+        cutoffs[m], retrieved[m] = min(threshold, k_ret), k_ret
         hit = rank < k_ret
         one_pct = rank < min(threshold, k_ret)  # indices[0:threshold] of the retrieved
         one_pct_unc = rank < threshold
@@ -437,4 +443,6 @@ def average_recall(database: Sequence[np.ndarray], queries: Sequence[np.ndarray]
                         average_similarity=float(np.mean(sims)) if len(sims) else None,
                         pairs=pairs, excluded_pairs=excluded, pooled_recall_at_n=np.asarray(pooled, float),
                         pooled_recall_at_1pct=float(pooled_one), recall_at_1pct_uncapped=ave_unc,
-                        num_neighbors=K, runs=runs)
+                        num_neighbors=K, runs=runs,
+                        outcomes=QueryOutcomes(outcome_ranks, owner, cutoffs, retrieved,
+                                               str(getattr(query_sets, "data_hash", "") or "")))

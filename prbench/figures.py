@@ -1,14 +1,19 @@
-"""The figures of a results folder, drawn with seaborn: the recall@N curves of a table's runs
-(:func:`recall_curves_figure`) and the training curves of runs (:func:`training_curves_figure`,
+"""The figures of a results folder, drawn with seaborn: the recall@N curves of a table's runs with
+their bootstrap bands (:func:`recall_curves_figure`) and the training curves of runs (:func:`training_curves_figure`,
 the grid behind it :func:`training_curves_grid`). Each is written atomically beside its table."""
 
 from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
+
 
 def recall_curves_figure(curves: list[dict], path, title: str) -> None:
-    """Recall@N for N = 1..25 per dataset, one line per method (the paper's Fig. 5), seaborn."""
+    """Recall@N for N = 1..25 per dataset, one line per method (the paper's Fig. 5), seaborn; a
+    band around each line: the 95 % bootstrap interval over the queries
+    (:func:`prbench.intervals.curve_band`) where every curve of the line brings its ``outcomes``,
+    else the spread of its seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -21,15 +26,36 @@ def recall_curves_figure(curves: list[dict], path, title: str) -> None:
     rows = [{"dataset": c["dataset"], "method": c["method"], "N": n + 1, "recall": r}
             for c in curves for n, r in enumerate(c["recall_at_n"])]
     df = pd.DataFrame(rows)
+    methods = list(dict.fromkeys(c["method"] for c in curves))
+    palette = dict(zip(methods, sns.color_palette(n_colors=len(methods))))
+    bands = _bands(curves)
     sns.set_theme(style="whitegrid", context="paper")
     g = sns.relplot(data=df, x="N", y="recall", hue="method", col="dataset", kind="line", marker="o",
-                    markersize=3, errorbar="sd", height=2.8, aspect=1.0, facet_kws={"sharey": True})
+                    markersize=3, errorbar=None if bands else "sd", palette=palette, height=2.8, aspect=1.0,
+                    facet_kws={"sharey": True})
+    for (dataset, method), (low, high) in bands.items():
+        ax = g.axes_dict.get(dataset)
+        if ax is not None:
+            ax.fill_between(np.arange(1, len(low) + 1), low, high, color=palette[method], alpha=0.2, linewidth=0)
     g.set(ylim=(0, 100))           # one scale for every panel: datasets compare at a glance
     g.set_axis_labels("N (top-N retrieved)", "average recall @N (%)")
     g.set_titles("{col_name}")
     g.figure.suptitle(title, y=1.04, fontsize=9)
     atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
     plt.close(g.figure)
+
+
+def _bands(curves: list[dict]) -> dict:
+    """(dataset, method) -> the bootstrap band of its seeds' mean curve; empty unless every curve
+    has its per-query outcomes."""
+    from .intervals import curve_band
+
+    if not curves or any(c.get("outcomes") is None for c in curves):
+        return {}
+    groups: dict = {}
+    for c in curves:
+        groups.setdefault((c["dataset"], c["method"]), []).append(c)
+    return {k: curve_band([c["outcomes"] for c in cs], len(cs[0]["recall_at_n"])) for k, cs in groups.items()}
 
 
 def training_curves_figure(histories: Sequence[tuple[str, dict]], path, title: str) -> None:

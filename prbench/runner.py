@@ -63,9 +63,11 @@ class Runner:
         self._training: dict[str, Any] = {}
         self._validation: dict[str, Any] = {}
         self._evaluation: dict[str, Any] = {}
+        from .baselines import Baselines
         from .estimates import Estimates
 
         self.estimates = Estimates(self)
+        self.baselines = Baselines(self)
 
     # -- data ---------------------------------------------------------------------------------
     def _set_options(self) -> dict:
@@ -332,17 +334,15 @@ class Runner:
         if not run.ready:
             raise PrbenchError(f"run {run.run_id} ({exp.describe()}) is not trained yet")
         card = exp.card()
-        metrics, desc, lens = self._measure(self._model(run, card), card, es)
+        metrics, desc, lens, outcomes = self._measure(self._model(run, card), card, es)
         if keep_descriptors:
             atomic_save(run.descriptors_path(es.dataset),
                         lambda f: np.savez_compressed(f, descriptors=desc, run_lengths=np.asarray(lens),
                                                       runs=np.asarray(es.runs)))
+            atomic_save(run.outcomes_path(es.dataset), outcomes.save)
         metrics["checkpoint"] = run.manifest.get("checkpoint")
         run.write_metrics(es.dataset, metrics)
         return metrics
-
-    #: training batches whose statistics the "data statistics" untrained baseline averages
-    CALIBRATION_BATCHES = 20
 
     def evaluate_untrained(self, run: RunFolder, exp: Experiment, dataset: str) -> dict:
         """Metrics of the network ``exp``'s training starts from (:func:`prbench.train.initial_model`:
@@ -350,7 +350,7 @@ class Runner:
         the baseline that says what training added. ``["data_statistics"]``: the same weights with
         every batch norm's statistics averaged over 20 training batches
         (:func:`prbench.train.calibrate_batch_norms`), the network a training step actually sees."""
-        return self._untrained_on(run, exp, self.evaluation_set(dataset))
+        return self.baselines.untrained(run, exp, self.evaluation_set(dataset))
 
     def evaluate_untrained_fit(self, run: RunFolder, exp: Experiment) -> dict:
         """:meth:`evaluate_untrained` on the places ``exp`` trains on (the untrained side of
@@ -359,90 +359,18 @@ class Runner:
         from .data.build import training_places_set
 
         with self.store.lock(run):
-            return self._untrained_on(run, exp, training_places_set(self.training_set(exp.protocol)))
+            return self.baselines.untrained(run, exp, training_places_set(self.training_set(exp.protocol)))
 
     def evaluate_objective(self, run: RunFolder, exp: Experiment) -> dict:
         """The fixed measuring loss on fixed training tuples (:mod:`prbench.train.objective`) of the
         trained network and of the network it started from, and their ratio (``ratio`` 1: the
         weights did not move; below 1: training lowered the objective). Stored in the run folder
         (``objective.json``) for its checkpoint."""
-        import json
+        return self.baselines.objective(run, exp)
 
-        from .atomic import atomic_write_json
-        from .embed import resolve_device
-        from .train import initial_model
-        from .train.objective import TUPLES, fixed_tuple_loss
-
-        path = run.path / "objective.json"
-        ts = self.training_set(exp.protocol)
-        key = {"checkpoint": run.manifest.get("checkpoint"), "data_hash": ts.data_hash, "tuples": TUPLES}
-        if path.is_file():
-            try:
-                stored = json.loads(path.read_text())
-                if all(stored.get(k) == v for k, v in key.items()):
-                    return stored
-            except (OSError, json.JSONDecodeError):
-                log.warning("%s is unreadable; it will be recomputed", path)
-        card, r = exp.card(), exp.training_recipe()
-        kw = dict(num_points=r.num_points, positives=r.positives, negatives=r.negatives,
-                  queries_per_batch=r.queries_per_batch, device=resolve_device(self.device))
-        with self.store.lock(run):
-            trained = fixed_tuple_loss(self._model(self.store.load(run.path), card), ts, self.source.root, **kw)
-        untrained = fixed_tuple_loss(initial_model(card, exp.seed), ts, self.source.root, **kw)
-        out = {**key, "loss": "lazy_quadruplet(margin=0.5, second_margin=0.2), training mode",
-               "trained": trained, "untrained": untrained,
-               "ratio": trained / untrained if untrained > 0 else float("nan")}
-        atomic_write_json(path, out)
-        return out
-
-    def _untrained_on(self, run: RunFolder, exp: Experiment, es) -> dict:
-        import json
-
-        from .embed import resolve_device
-        from .atomic import atomic_write_json
-        from .train import calibrate_batch_norms, initial_model
-
-        path = run.untrained_metrics_path(es.dataset)
-        if path.is_file():
-            try:
-                stored = json.loads(path.read_text())
-                if stored.get("evaluation_hash") == es.data_hash and "data_statistics" in stored:
-                    return stored
-            except (OSError, json.JSONDecodeError):
-                log.warning("%s is unreadable; it will be recomputed", path)
-        card = exp.card()
-        metrics, _, _ = self._measure(initial_model(card, exp.seed), card, es)
-        metrics["untrained"] = "initial running statistics"
-        dev = resolve_device(self.device)
-        batches = [b.to(dev) for b in self._calibration_batches(exp)]
-        # the calibration passes run in training mode, so a dropout (PCAN's attention) draws from
-        # torch's global generator: seeded here, the numbers do not depend on what this process
-        # ran before (another table's runs, or none in a launcher's job)
-        import torch
-
-        with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
-            torch.manual_seed(int(exp.seed))
-            calibrated_net = calibrate_batch_norms(initial_model(card, exp.seed).to(dev), batches)
-        calibrated, _, _ = self._measure(calibrated_net, card, es)
-        metrics["data_statistics"] = {k: calibrated[k] for k in ("recall_at_1", "recall_at_1pct", "recall_at_n")}
-        atomic_write_json(path, metrics)
-        return metrics
-
-    def _calibration_batches(self, exp: Experiment) -> list:
-        """20 batches of one training step's size, drawn from the training set with the run's seed."""
-        from .data.tuples import CloudStore
-
-        ts = self.training_set(exp.protocol)
-        recipe = exp.training_recipe()
-        per_batch = recipe.queries_per_batch * recipe.clouds_per_tuple
-        n = min(len(ts.files), per_batch * self.CALIBRATION_BATCHES)
-        pick = np.random.default_rng([int(exp.seed), 0xCA11B]).permutation(len(ts.files))[:n]
-        store = CloudStore(self.source.root, [ts.files[i] for i in pick], recipe.num_points, workers=0, progress=False)
-        clouds = store.get(np.arange(n))
-        return [clouds[i:i + per_batch] for i in range(0, n, per_batch) if n - i >= 2]
-
-    def _measure(self, model, card: Card, es) -> tuple[dict, np.ndarray, list[int]]:
-        """Embed ``es``'s submaps with ``model`` and evaluate them: (metrics, descriptors, run lengths)."""
+    def _measure(self, model, card: Card, es) -> tuple[dict, np.ndarray, list[int], Any]:
+        """Embed ``es``'s submaps with ``model`` and evaluate them: (metrics, descriptors, run
+        lengths, each query's outcome)."""
         from .embed import embed
         from .evaluate import average_recall, chance_recall
 
@@ -475,7 +403,15 @@ class Runner:
             "chance_recall_at_1pct": round(chance["recall_at_1pct"], 4),
             **result.to_dict(),
         }
-        return metrics, desc, lens
+        return metrics, desc, lens, result.outcomes
+
+    def query_outcomes(self, run: RunFolder, dataset: str):
+        """Each query's outcome of ``run`` on ``dataset``, for the tables' intervals
+        (:func:`prbench.intervals.stored_outcomes`); None where the run keeps neither them nor
+        the descriptors they follow from."""
+        from .intervals import stored_outcomes
+
+        return stored_outcomes(run, self.evaluation_set(dataset))
 
     def run(self, exp: Experiment, datasets: Sequence[str]) -> tuple[RunFolder, dict[str, dict]]:
         """Train (or reuse) and evaluate ``exp`` under one hold of the run's lock: a second process

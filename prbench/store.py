@@ -188,9 +188,18 @@ class RunFolder:
     def descriptors_path(self, dataset: str) -> Path:
         return self.path / "descriptors" / f"{dataset}.npz"
 
+    def outcomes_path(self, dataset: str) -> Path:
+        """Each query's outcome on ``dataset`` (:class:`prbench.evaluate.QueryOutcomes`): what the
+        tables' bootstrap intervals resample."""
+        return self.path / "metrics" / f"{dataset}.queries.npz"
+
     def untrained_metrics_path(self, dataset: str) -> Path:
         """Metrics of the network this run started from (before its first step)."""
         return self.path / "untrained" / f"{dataset}.json"
+
+    def untrained_outcomes_path(self, dataset: str) -> Path:
+        """Each query's outcome of the network this run started from (the learning table's gain interval)."""
+        return self.path / "untrained" / f"{dataset}.queries.npz"
 
     def metrics(self, dataset: str) -> dict | None:
         p = self.metrics_path(dataset)

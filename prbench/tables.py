@@ -49,6 +49,9 @@ class TableSpec:
     variants: list[Variant]
     reported: dict = field(default_factory=dict)
     row_label: str = ""
+    #: the pairs of variant keys the table compares (a paired bootstrap each: prbench.comparisons);
+    #: empty: each measured variant with the next one of its group
+    comparisons: list[tuple[str, str]] = field(default_factory=list)
 
     def reported_value(self, variant: Variant, metric: str, dataset: str) -> float | None:
         block = self.reported.get(variant.key)
@@ -84,10 +87,17 @@ def spec_from_card(data: dict) -> TableSpec:
     for axis in rows + cols:
         if axis not in AXES:
             raise CardError(f"table spec {name!r}: unknown axis {axis!r} (valid: {', '.join(AXES)})")
+    keys = {v.key for v in variants if not v.reported_only}
+    pairs = []
+    for pair in data.get("comparisons") or []:
+        if not (isinstance(pair, (list, tuple)) and len(pair) == 2 and all(str(k) in keys for k in pair)):
+            raise CardError(f"table spec {name!r}: comparison {pair!r} must be two measured variants "
+                            f"(of {', '.join(sorted(keys))})")
+        pairs.append((str(pair[0]), str(pair[1])))
     return TableSpec(name, data.get("title", name), data.get("source", ""), need("protocol"),
                      list(need("datasets")), list(need("metrics")), rows, cols, variants,
                      data.get("reported") or {},
-                     data.get("row_label") or " / ".join(a.capitalize() for a in rows))
+                     data.get("row_label") or " / ".join(a.capitalize() for a in rows), pairs)
 
 
 def load_spec(name: str) -> TableSpec:
@@ -100,10 +110,22 @@ def load_spec(name: str) -> TableSpec:
 
 @dataclass
 class Measured:
-    """One measured cell: values over seeds, and the runs they came from."""
+    """One measured cell: values over seeds, the runs they came from, and each run's per-query
+    outcomes (:class:`prbench.outcomes.QueryOutcomes`, None where a run keeps none)."""
 
     values: list[float]
     run_ids: list[str]
+    outcomes: list = field(default_factory=list)
+    metric: str = ""
+
+    def interval(self):
+        """The 95 % bootstrap interval over the queries (:func:`prbench.intervals.interval`), or
+        None where a seed's outcomes are missing."""
+        if not self.outcomes or any(o is None for o in self.outcomes):
+            return None
+        from .intervals import interval
+
+        return interval(self.outcomes, self.metric)
 
     @property
     def mean(self) -> float:
@@ -164,8 +186,10 @@ def _order(spec: TableSpec, axis: str) -> list[str]:
 
 
 def render(spec: TableSpec, cells: list[Cell], caption: str, decimals: int = 2,
-           show_reported: bool = True) -> tuple[str, list[dict]]:
-    """Markdown (measured and paper side by side, best per comparison in bold) and CSV rows."""
+           show_reported: bool = True, after: str = "") -> tuple[str, list[dict]]:
+    """Markdown (measured and paper side by side, best per comparison in bold; each measured value
+    with its 95 % bootstrap interval over the queries in brackets; ``after``, e.g. the paired
+    comparisons of :mod:`prbench.comparisons`, below the table) and CSV rows."""
     import itertools
 
     from tabulate import tabulate
@@ -207,12 +231,15 @@ def render(spec: TableSpec, cells: list[Cell], caption: str, decimals: int = 2,
                 line += ["", ""] if show_reported else [""]
                 continue
             k = (c.dataset, c.metric, c.variant.group)
+            iv = c.measured.interval() if c.measured is not None else None
             if c.measured is not None:
                 txt = _fmt(c.measured.mean, decimals)
                 if len(c.measured.values) > 1:
                     txt += f" ± {_fmt(c.measured.std, decimals)}"
                 if math.isclose(c.measured.mean, best[k].get("measured", math.nan)):
                     txt = f"**{txt}**"
+                if iv is not None:   # the ends as the CSV has them (rounded to 4 places), then shown
+                    txt += f" [{_fmt(round(iv.low, 4), decimals - 1)}, {_fmt(round(iv.high, 4), decimals - 1)}]"
             else:
                 txt = note(c.missing_reason or "no stored run")
             line.append(txt)
@@ -227,6 +254,8 @@ def render(spec: TableSpec, cells: list[Cell], caption: str, decimals: int = 2,
                 "dataset": c.dataset, "metric": c.metric,
                 "measured": None if c.measured is None else round(c.measured.mean, 4),
                 "measured_std": None if c.measured is None else round(c.measured.std, 4),
+                "low": None if iv is None else round(iv.low, 4),
+                "high": None if iv is None else round(iv.high, 4),
                 "seeds": 0 if c.measured is None else len(c.measured.values),
                 "reported": c.reported,
                 "run_ids": "" if c.measured is None else ";".join(c.measured.run_ids),
@@ -238,7 +267,10 @@ def render(spec: TableSpec, cells: list[Cell], caption: str, decimals: int = 2,
     if footnotes:
         md += [f"[{i}] {reason}" for reason, i in footnotes.items()] + [""]
     md.append(f"Paper values: {spec.source}. **Bold**: the best measured and the best paper value "
-              f"of each comparison.")
+              f"of each comparison. [low, high]: the 95 % bootstrap interval of the measured value over "
+              f"the evaluation's queries (prbench/intervals.py); ± the spread of the seeds.")
+    if after:
+        md += ["", after]
     return "\n".join(md) + "\n", csv_rows
 
 
@@ -319,9 +351,10 @@ def measured_lookup(variant_experiments: dict[Variant, list], metrics: dict, dat
             if got is None or isinstance(got, str):
                 return got or f"no stored run for {exp.describe()}"
             for m in ("recall_at_1pct", "recall_at_1"):
-                values.setdefault(m, Measured([], []))
+                values.setdefault(m, Measured([], [], metric=m))
                 values[m].values.append(float(got[m]))
                 values[m].run_ids.append(got.get("run_id", ""))
+                values[m].outcomes.append(got.get("outcomes"))
         return values or "no stored run"
 
     return lookup
@@ -331,13 +364,15 @@ def measured_lookup(variant_experiments: dict[Variant, list], metrics: dict, dat
 
 LEARNING_COLUMNS = ["method", "variant", "overrides", "protocol", "dataset", "profile", "seed",
                     "chance_recall_at_1", "untrained_recall_at_1", "untrained_bn_recall_at_1",
-                    "trained_recall_at_1", "gain_recall_at_1", "untrained_recall_at_1pct",
-                    "trained_recall_at_1pct", "steps", "run_id"]
+                    "trained_recall_at_1", "gain_recall_at_1", "gain_low", "gain_high", "gain_outside_noise",
+                    "untrained_recall_at_1pct", "trained_recall_at_1pct", "steps", "run_id"]
 
 
 def learning_row(label: str, exp, dataset: str, trained: dict, untrained: dict, run_id: str,
-                 steps: int | None) -> dict:
-    """One row of the learning table: a run's trained metrics beside its untrained network's."""
+                 steps: int | None, gain=None) -> dict:
+    """One row of the learning table: a run's trained metrics beside its untrained network's;
+    ``gain``: trained minus untrained AR@1 as a paired bootstrap on the same queries
+    (:class:`prbench.intervals.Difference`), where both networks' per-query outcomes are stored."""
     t1, u1 = float(trained["recall_at_1"]), float(untrained["recall_at_1"])
     bn = (untrained.get("data_statistics") or {}).get("recall_at_1")
     return {
@@ -348,6 +383,9 @@ def learning_row(label: str, exp, dataset: str, trained: dict, untrained: dict, 
         "untrained_bn_recall_at_1": None if bn is None else round(float(bn), 2),
         "trained_recall_at_1": round(t1, 2),
         "gain_recall_at_1": round(t1 - u1, 2),
+        "gain_low": None if gain is None else round(gain.low, 2),
+        "gain_high": None if gain is None else round(gain.high, 2),
+        "gain_outside_noise": None if gain is None else gain.outside_noise,
         "untrained_recall_at_1pct": round(float(untrained["recall_at_1pct"]), 2),
         "trained_recall_at_1pct": round(float(trained["recall_at_1pct"]), 2),
         "steps": steps, "run_id": run_id,
@@ -365,7 +403,9 @@ def render_learning(rows: Sequence[dict], caption: str) -> str:
         body.append([r["variant"], r["protocol"], DATASET_LABELS.get(r["dataset"], r["dataset"]),
                      _fmt(chance), _fmt(r["untrained_recall_at_1"]), _fmt(r["untrained_bn_recall_at_1"]),
                      _fmt(r["trained_recall_at_1"]),
-                     f"{r['gain_recall_at_1']:+.2f}", _fmt(times, 1) + "x", str(r["steps"] or "–"),
+                     f"{r['gain_recall_at_1']:+.2f}" + ("" if r.get("gain_low") is None else
+                                                        f" [{r['gain_low']:+.1f}, {r['gain_high']:+.1f}]"),
+                     _fmt(times, 1) + "x", str(r["steps"] or "–"),
                      f"`{r['run_id']}`"])
     headers = ["Run", "Protocol", "Dataset", "chance AR@1", "untrained AR@1",
                "untrained, data BN AR@1", "trained AR@1", "gain", "trained / chance", "steps", "run"]
@@ -378,7 +418,8 @@ def render_learning(rows: Sequence[dict], caption: str) -> str:
         "with the batch norms' statistics averaged over 20 training batches, the network the first "
         "training step sees (batch statistics). *Gain*: trained minus untrained. *Chance*: the expected AR@1 of "
         "descriptors that carry no information (a random ranking of each database run, the same "
-        "skipped queries). The training curve of every run: `figures/training_curves.png`.", ""])
+        "skipped queries). [low, high] after the gain: its 95 % paired bootstrap interval over the "
+        "queries (prbench/intervals.py). The training curve of every run: `figures/training_curves.png`.", ""])
 
 
 # -- the summary that prbench run prints ---------------------------------------------------------

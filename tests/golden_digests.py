@@ -114,7 +114,7 @@ def compute(root: Path) -> dict:
         for name, t in sorted(result.model.state_dict().items()):
             h.update(name.encode() + t.detach().cpu().contiguous().numpy().tobytes())
         if not overrides:               # a method cell: its descriptors and recall too
-            metrics, desc, _ = runner._measure(result.model, card, es)
+            metrics, desc, _, _ = runner._measure(result.model, card, es)
             h.update(desc.tobytes())
             h.update(json.dumps(metrics["recall_at_n"]).encode())
         out[cell] = h.hexdigest()[:16]

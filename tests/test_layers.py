@@ -18,8 +18,8 @@ LAYERS = [
     ("registries", {"registry", "cards", "plugins", "catalog", "specs"}),
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "losses", "mining", "weights", "tfbundle", "tfimport"}),
-    ("training and evaluation", {"train", "embed", "evaluate"}),
-    ("experiments", {"store", "provenance", "experiment", "estimates", "runner", "tables", "figures", "regress", "launch", "_slurm", "_jobs"}),
+    ("training and evaluation", {"train", "embed", "outcomes", "evaluate", "intervals"}),
+    ("experiments", {"store", "provenance", "experiment", "estimates", "baselines", "runner", "tables", "comparisons", "figures", "regress", "launch", "_slurm", "_jobs"}),
     ("command line", {"cli", "commands"}),
 ]
 

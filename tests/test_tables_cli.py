@@ -47,6 +47,18 @@ def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_
             stored = json.loads((by_id[rid] / "metrics" / f"{twin}.json").read_text())
             assert abs(float(r["measured"]) - stored[r["metric"]]) < 1e-3
             assert f"{stored[r['metric']]:.2f}" in md
+            # its 95 % interval over the queries, from the outcomes its evaluation stored
+            assert (by_id[rid] / "metrics" / f"{twin}.queries.npz").is_file()
+            assert float(r["low"]) - 1e-9 <= float(r["measured"]) <= float(r["high"]) + 1e-9
+            assert f"[{float(r['low']):.1f}, {float(r['high']):.1f}]" in md
+        # every comparison the table makes, a paired bootstrap on the same queries
+        pairs = list(csv.DictReader((tmp_path / f"{name}.comparisons.csv").open()))
+        assert pairs and all(p["missing"] == "" for p in pairs), pairs
+        for p in pairs:
+            assert abs(float(p["difference"]) - (float(p["a_value"]) - float(p["b_value"]))) < 1e-3
+            assert float(p["low"]) <= float(p["high"]) and 0 <= float(p["p"]) <= 1
+            assert p["outside_noise"] == str(float(p["low"]) > 0 or float(p["high"]) < 0)
+        assert "Paired comparisons" in md
     baseline = (tmp_path / "baseline.md").read_text()
     assert "96.40" in baseline and "DH3D" in baseline                 # the paper's numbers beside
     # the caption names the numeric platform its runs were made on (one here: this process's)
@@ -71,11 +83,16 @@ def test_tables_writes_the_six_tables_and_the_figures(synthetic_smoke_root, tmp_
         assert float(r["trained_recall_at_1"]) == round(trained["recall_at_1"], 2)
         assert float(r["untrained_recall_at_1"]) == round(untrained["recall_at_1"], 2)
         assert 0 < float(r["chance_recall_at_1"]) < 50          # about 1 in the submaps of a run
+        # the gain as a paired bootstrap of the trained against the untrained network, same queries
+        assert float(r["gain_low"]) <= float(r["gain_recall_at_1"]) + 1e-9 <= float(r["gain_high"]) + 2e-9
     assert "What training adds" in (tmp_path / "learning.md").read_text()
     assert (tmp_path / "figures" / "training_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    # a second call reuses every run and writes the same tables
+    # a second call reuses every run and writes the same tables; runs evaluated before the
+    # per-query outcomes were kept get them from their stored descriptors, the same
     before = {n: (tmp_path / f"{n}.md").read_text() for n in [*TABLES, "learning"]}
+    for f in tmp_path.glob("runs/*/*/*/metrics/*.queries.npz"):
+        f.unlink()
     mtimes = {p: p.stat().st_mtime_ns for r in runs for p in (r / "checkpoints").glob("*.ckpt")}
     assert main([*args, "--stored-only"]) == 0
     plan = capsys.readouterr().out.split("distinct runs")[0]

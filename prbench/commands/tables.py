@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from ..launch import cell_specs, dispatch, format_jobs, job_threads, launcher_from_args
     from ..runner import Runner
     from ..store import code_version, run_id_of
+    from ..comparisons import COLUMNS, compare, comparisons_markdown
     from ..figures import recall_curves_figure
     from ..tables import caption_for, collect, experiments, load_spec, made_on, measured_lookup, render, weights_notes
 
@@ -155,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
         for d in sorted(datasets):
             m = dict(runner.evaluate(run_, exp, d))
             m["run_id"] = run_.run_id
+            m["outcomes"] = runner.query_outcomes(run_, d)      # the intervals' and comparisons' data
             metrics[(exp, d)] = m
     # experiments that resolve to the same run (across tables) share its metrics
     for e, rid in run_of.items():
@@ -178,12 +180,14 @@ def run(args: argparse.Namespace) -> int:
         notes = weights_notes(per_table[spec.name])
         if notes:
             caption += "\n\n" + "\n".join(f"*Given weights: {n}.*" for n in notes)
-        md, rows = render(spec, cells, caption)
+        pairs = compare(spec, cells)
+        md, rows = render(spec, cells, caption, after=comparisons_markdown(pairs) if pairs else "")
         atomic_write_text(out / f"{spec.name}.md", md)
-        _write_csv(out / f"{spec.name}.csv", rows, list(rows[0]) if rows else [],
-                   {"profile": profile, "data": data_desc, "code_version": code,
-                    **({"given_weights": "; ".join(notes)} if notes else {})})
-        print(f"wrote {out / (spec.name + '.md')} and .csv")
+        meta = {"profile": profile, "data": data_desc, "code_version": code,
+                **({"given_weights": "; ".join(notes)} if notes else {})}
+        _write_csv(out / f"{spec.name}.csv", rows, list(rows[0]) if rows else [], meta)
+        _write_csv(out / f"{spec.name}.comparisons.csv", pairs, COLUMNS, meta)
+        print(f"wrote {out / (spec.name + '.md')}, .csv and .comparisons.csv")
         if spec.name in ("baseline", "refinement"):
             for v, exps in per_table[spec.name].items():
                 for e in exps:
@@ -191,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
                         m = metrics.get((e, stored))
                         if isinstance(m, dict):
                             curves.setdefault(spec.protocol, []).append(
-                                {"dataset": stored, "method": v.key, "recall_at_n": m["recall_at_n"]})
+                                {"dataset": stored, "method": v.key, "recall_at_n": m["recall_at_n"],
+                                 "outcomes": m.get("outcomes")})
     for protocol, cs in curves.items():
         path = out / "figures" / f"recall_at_n_{protocol}.png"
         recall_curves_figure(cs, path, f"Average recall @N, {protocol} protocol, profile {profile}, {data_desc}")
@@ -209,6 +214,7 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
     from ..atomic import atomic_write_text
     from ..store import run_id_of
     from ..figures import training_curves_figure
+    from ..intervals import difference, read_outcomes
     from ..tables import LEARNING_COLUMNS, learning_row, made_on, render_learning
 
     labels: dict[str, str] = {}     # run id -> the first table label that names it
@@ -229,7 +235,10 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
             if trained is None:
                 continue
             untrained = runner.evaluate_untrained(run_, exp, d)
-            rows.append(learning_row(label, exp, d, trained, untrained, rid, run_.manifest.get("steps")))
+            before = read_outcomes(run_.untrained_outcomes_path(d), untrained.get("evaluation_hash", ""))
+            after = runner.query_outcomes(run_, d)
+            gain = difference(after, before, "recall_at_1") if before is not None and after is not None else None
+            rows.append(learning_row(label, exp, d, trained, untrained, rid, run_.manifest.get("steps"), gain))
         hist = run_.path / "history.json"
         if hist.is_file():
             histories.append((f"{label} [{rid[:6]}]", json.loads(hist.read_text())))

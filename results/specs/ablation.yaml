@@ -18,6 +18,13 @@ variants:
   - {label: PN_VLAD-S, method: pn_vlad_s, set: [loss.name=lazy_quadruplet]}
   - {label: PN_VLAD-OE, method: pn_vlad_oe, set: [loss.name=lazy_quadruplet]}
   - {label: PN_VLAD-SOE, method: pn_vlad_soe, set: [loss.name=lazy_quadruplet]}
+# what the paper's ablation reads off (first minus second): S on, OE on, both against one
+comparisons:
+  - [PN_VLAD-S, PN_VLAD]
+  - [PN_VLAD-OE, PN_VLAD]
+  - [PN_VLAD-SOE, PN_VLAD-S]
+  - [PN_VLAD-SOE, PN_VLAD-OE]
+  - [PCAN, PN_VLAD]
 reported:
   PN_VLAD: {recall_at_1pct: {oxford: 81.01}, recall_at_1: {oxford: 62.76}}
   PN++_VLAD: {recall_at_1pct: {oxford: 89.10}, recall_at_1: {oxford: 76.23}}

@@ -15,6 +15,8 @@ variants:
   - {label: LPD, reported_only: true}     # relies on ten hand-crafted features; not in prbench
   - {label: PCAN, method: pcan}
   - {label: PN_VLAD, method: pn_vlad}
+# SOE-Net against each measured baseline, and the two baselines (first minus second)
+comparisons: [[SOE, PCAN], [SOE, PN_VLAD], [PCAN, PN_VLAD]]
 reported:   # the paper's Table 1, AR@1% (a missing entry is '-' in the paper)
   SOE: {oxford: 96.40, university: 93.17, residential: 91.47, business: 88.45}
   DAGC: {oxford: 87.49, university: 83.49, residential: 75.68, business: 71.21}
