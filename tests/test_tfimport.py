@@ -389,7 +389,9 @@ def test_tables_fill_the_published_rows_from_given_weights_and_name_the_source(
     assert "Given weights: PCAN: given weights pcan.safetensors (TensorFlow checkpoint pcan/model.ckpt" in md
     lines = [[c.strip() for c in line.strip("|").split("|")] for line in md.splitlines() if line.startswith("|")]
     oxford = dict(zip(lines[0], lines[2]))
-    float(oxford["SOE measured"]), float(oxford["PCAN measured"].strip("*"))      # measured numbers
+    for cell in (oxford["SOE measured"], oxford["PCAN measured"]):     # measured numbers, with their interval
+        value, interval = cell.split(" [")
+        float(value.strip("*")), [float(x) for x in interval.rstrip("]").split(", ")]
     assert oxford["PN_VLAD measured"].startswith("–")       # not given, not trained: --stored-only
     csv = (results / "baseline.csv").read_text()
     assert "given_weights" in csv.splitlines()[0]
