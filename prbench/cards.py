@@ -245,8 +245,13 @@ def _coerce(where: str, old: Any, new: Any) -> Any:
 
 
 def apply_overrides(data: dict, overrides: Iterable[str | tuple[list[str], Any]],
-                    what: str = "card") -> dict:
-    """Apply ``--set`` overrides to a resolved card; unknown keys and wrong types are errors."""
+                    what: str = "card", call_keys: Callable[[tuple[str, ...], dict], Iterable[str]] | None = None) -> dict:
+    """Apply ``--set`` overrides to a resolved card; unknown keys and wrong types are errors.
+
+    ``call_keys(path, section)``: for a section that names a registered call (``loss``,
+    ``train.mining``), the parameters its target takes, which ``--set`` may add where the card does
+    not set them (a plugin loss's own parameter); they are checked against the signature later
+    (:func:`prbench.specs.resolve_call`)."""
     out = copy.deepcopy(data)
     for ov in overrides:
         parts, value = parse_override(ov) if isinstance(ov, str) else ov
@@ -256,6 +261,10 @@ def apply_overrides(data: dict, overrides: Iterable[str | tuple[list[str], Any]]
             if not isinstance(node, dict):
                 raise CardError(f"--set {'.'.join(parts)}: {'.'.join(parts[:i])} in the {what} is "
                                 f"{node!r}, not a mapping, so it has no key {key!r}")
+            if key not in node and i == len(parts) - 1 and call_keys is not None and \
+                    key in set(call_keys(tuple(parts[:i]), node) or ()):
+                node[key] = value               # a parameter the section's call takes, not set by the card
+                continue
             if key not in node:
                 prefix = ".".join(parts[:i])
                 choices = [f"{prefix}.{k}" if prefix else k for k in node]
@@ -334,7 +343,8 @@ def read_profiles(path: str | Path) -> dict[str, Profile]:
 
 
 def resolve_card(kind: str, name: str, aliases: Iterable[str], path: Path, *, profile: str | None = None,
-                 profiles: Mapping[str, Profile] | None = None, overrides: Iterable[str] = ()) -> Card:
+                 profiles: Mapping[str, Profile] | None = None, overrides: Iterable[str] = (),
+                 call_keys: Callable[[tuple[str, ...], dict], Iterable[str]] | None = None) -> Card:
     """The card ``path`` resolved: base chain, profile, then ``--set`` overrides. ``kind`` (the
     registry's, e.g. ``method``), ``name`` and ``aliases`` are the registered ones; ``profiles``
     are the kind-wide profiles that apply to this card (a card's own ``profiles:`` add to them)."""
@@ -354,7 +364,7 @@ def resolve_card(kind: str, name: str, aliases: Iterable[str], path: Path, *, pr
                 if not isinstance(layer, dict):
                     raise CardError(f"{src}: profile {profile!r} must be a mapping")
                 data = _apply_layer(data, layer, f"profile {profile!r} in {src}")
-    data = apply_overrides(data, list(overrides), what=f"{kind} card {name!r}")
+    data = apply_overrides(data, list(overrides), what=f"{kind} card {name!r}", call_keys=call_keys)
     return Card(kind, name, path, data, profile, list(overrides))
 
 

@@ -184,7 +184,26 @@ class Catalog:
             raise CardError(f"{reg.kind} {entry.name!r} is not a card (it comes from {entry.source})")
         profiles = self._kind_profiles(key, ref.path) if profile is not None else None
         return resolve_card(reg.kind, entry.name, entry.aliases, ref.path, profile=profile,
-                            profiles=profiles, overrides=overrides)
+                            profiles=profiles, overrides=overrides,
+                            call_keys=self._call_keys if key == "methods" else None)
+
+    #: the sections of a method card that name a registered call, and its registry
+    CALL_SECTIONS = {("loss",): "losses", ("train", "mining"): "miners"}
+
+    def _call_keys(self, path: tuple[str, ...], section: dict) -> list[str]:
+        """The parameters the call a method card's section names takes (``--set loss.scale=2``
+        for a plugin loss that has ``scale``), none for another section or an unknown name."""
+        from .specs import keyword_parameters
+
+        registry = self.CALL_SECTIONS.get(tuple(path))
+        name = section.get("name")
+        if registry is None or not isinstance(name, str):
+            return []
+        try:
+            target = self.registries[registry].get(name)
+        except UnknownNameError:
+            return []
+        return [k for k in keyword_parameters(target, named=True) or [] if k != "name"]
 
 
 #: the process's catalog

@@ -15,6 +15,7 @@ import importlib
 import logging
 import os
 import sys
+import warnings
 from typing import Sequence
 
 from . import __version__
@@ -114,6 +115,20 @@ class _StderrHandler(logging.StreamHandler):
         super().emit(record)
 
 
+def _plugin_warnings_to_the_log(show):
+    """``warnings.showwarning`` that prints a plugin's warning as one line of the log (what failed
+    and why) and hands any other to ``show``, Python's own."""
+    from .registry import PluginWarning
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, PluginWarning):
+            logging.getLogger("prbench.plugins").warning("warning: %s", message)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    return showwarning
+
+
 def setup_logging(verbose: int, quiet: bool):
     """Point the ``prbench`` logger at stderr; returns what to hand to `restore_logging`."""
     root = logging.getLogger("prbench")
@@ -195,6 +210,9 @@ def _main(argv: Sequence[str] | None) -> int:
               file=sys.stderr)
         return 2
     saved_logging = setup_logging(args.verbose, args.quiet)
+    shown = warnings.catch_warnings()
+    shown.__enter__()
+    warnings.showwarning = _plugin_warnings_to_the_log(warnings.showwarning)
     try:
         from .numerics import pin, requested_mode
 
@@ -224,6 +242,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except BrokenPipeError:  # a stream not behind prbench._streams.PipeSafe (`prbench list | head`)
         return 0
     finally:
+        shown.__exit__(None, None, None)
         restore_logging(saved_logging)
         if args.cards:
             from .catalog import rescan_cards

@@ -150,7 +150,9 @@ def _weights_fields(method: str, path: str, profile: str) -> dict:
 def _check_model(card: Card) -> None:
     """Build the card's model on the meta device (no memory, no initialisation): an unknown block,
     a block parameter it does not take or a model class that cannot be imported fails before any
-    data is read."""
+    data is read; then the network's contract on two random clouds (:func:`prbench.contracts.check_network`)."""
+    from .contracts import check_network
     from .models import count_parameters
 
     count_parameters(card)
+    check_network(card)

@@ -36,7 +36,7 @@ from typing import Callable, Iterable
 
 from .cards import register_cards
 from .errors import PrbenchError
-from .registry import PluginWarning, Registry, registering_as
+from .registry import FAILED_PLUGINS, PluginWarning, Registry, registering_as
 
 __all__ = ["PluginWarning", "Discovery", "entry_points", "disabled", "import_plugin_modules", "reset_cache"]
 
@@ -69,8 +69,13 @@ def _describe(ep: metadata.EntryPoint) -> str:
 
 
 def _warn(msg: str) -> None:
+    """Once: a PluginWarning, which the command line shows through its log (prbench.cli)."""
     warnings.warn(msg, PluginWarning, stacklevel=3)
-    log.warning(msg)
+
+
+def _failed(source: str, e: Exception) -> None:
+    FAILED_PLUGINS[source] = f"{type(e).__name__}: {e}"
+    _warn(f"{source} failed to load and is skipped: {type(e).__name__}: {e}")
 
 
 def _load_kind_entry(registry: Registry, kind: str, ep: metadata.EntryPoint) -> None:
@@ -78,7 +83,7 @@ def _load_kind_entry(registry: Registry, kind: str, ep: metadata.EntryPoint) -> 
     try:
         obj = ep.load()
     except Exception as e:  # noqa: BLE001 - a broken plugin must not break prbench
-        _warn(f"{source} failed to load and is skipped: {type(e).__name__}: {e}")
+        _failed(source, e)
         return
     with registering_as(source):
         try:
@@ -98,7 +103,7 @@ def _import_module(module: str, source: str, strict: bool) -> None:
             if strict:
                 raise PrbenchError(f"{source}: cannot import {module}: {type(e).__name__}: {e}",
                                    hint="check the module path and that its package is installed") from e
-            _warn(f"{source} failed to import and is skipped: {type(e).__name__}: {e}")
+            _failed(source, e)
 
 
 class Discovery:

@@ -53,6 +53,11 @@ class PluginWarning(UserWarning):
     """A plugin that could not be loaded, or a name it could not take."""
 
 
+#: the plugins that failed to load in this process (their description -> the error), filled by
+#: :mod:`prbench.plugins`: an unknown name says that it may be theirs
+FAILED_PLUGINS: dict[str, str] = {}
+
+
 # -- the plugin being loaded ------------------------------------------------------------------------
 
 _current: contextvars.ContextVar[str | None] = contextvars.ContextVar("prbench_plugin", default=None)
@@ -199,7 +204,12 @@ class Registry:
         key = normalise(name)
         if key in self._keys:
             return self._keys[key]
-        raise UnknownNameError(self.kind, name, self._entries.keys(), hint=self.hint)
+        hint = self.hint
+        if FAILED_PLUGINS:
+            hint = ("it may come from a plugin that failed to load: " +
+                    "; ".join(f"{who}: {why}" for who, why in FAILED_PLUGINS.items()) +
+                    " (fix it, or run with --plugin MODULE to see its import error)")
+        raise UnknownNameError(self.kind, name, self._entries.keys(), hint=hint)
 
     def entry(self, name: str) -> Entry:
         return self._entries[self.canonical(name)]

@@ -35,13 +35,14 @@ class InterruptingLazyQuadruplet(LazyQuadrupletLoss):
 
 @LOSSES.register("constant_lazy_quadruplet")
 class ConstantLazyQuadruplet(LazyQuadrupletLoss):
-    """The lazy quadruplet loss of descriptors detached from the network (a ``.detach()`` too
-    many): a constant to the optimiser, so no gradient reaches a weight and training takes no
-    step (only the batch norms' running statistics follow the data). ``prbench regress`` must see
-    that this network did not train, on every numeric platform. The backward pass ends at the loss,
-    so this training costs the forward passes only."""
+    """The lazy quadruplet loss times zero: a constant to the optimiser, whose gradient reaches
+    every weight and is zero there, so training takes no step (only the batch norms' running
+    statistics follow the data), and which keeps every contract prbench checks before training
+    (a finite scalar that gradients flow through: a detached loss is refused there,
+    ``tests/test_plugin_contracts.py``). ``prbench regress`` must see that this network did not
+    train, on every numeric platform."""
 
     name = "constant_lazy_quadruplet"
 
     def per_tuple(self, q, pos, neg, other):
-        return super().per_tuple(q.detach(), pos.detach(), neg.detach(), other.detach()).requires_grad_()
+        return super().per_tuple(q, pos, neg, other) * 0.0

@@ -17,7 +17,7 @@ LAYERS = [
     ("foundations", {"_moved", "errors", "atomic", "paths", "progress", "_filelock", "_streams", "numerics"}),
     ("registries", {"registry", "cards", "plugins", "catalog", "specs"}),
     ("data", {"data"}),
-    ("networks and losses", {"nn", "models", "losses", "mining", "weights", "tfbundle", "tfimport"}),
+    ("networks and losses", {"nn", "models", "contracts", "losses", "mining", "weights", "tfbundle", "tfimport"}),
     ("training and evaluation", {"train", "embed", "outcomes", "evaluate", "intervals"}),
     ("experiments", {"store", "provenance", "experiment", "estimates", "baselines", "runner", "tables", "comparisons", "figures", "regress", "launch", "_slurm", "_jobs"}),
     ("command line", {"cli", "commands"}),

@@ -116,3 +116,35 @@ def test_the_plugin_modules_are_imported_once_per_catalog(fresh):
     with warnings.catch_warnings():
         warnings.simplefilter("error", plugins.PluginWarning)    # a second import would warn again
         assert "pn_vlad" in regs["methods"] and "toy_loss" in regs["losses"]
+
+
+def test_a_name_unknown_because_its_plugin_failed_to_load_says_so(fresh, monkeypatch):
+    """Issue 28: the loss of a plugin whose import failed was 'unknown loss ... add your own loss
+    with a plugin', nothing pointing back at the failed import."""
+    from prbench import registry
+    from prbench.errors import UnknownNameError
+
+    monkeypatch.setattr(registry, "FAILED_PLUGINS", {})
+    monkeypatch.setattr(plugins, "FAILED_PLUGINS", registry.FAILED_PLUGINS)
+    table, regs = fresh
+    table["prbench.plugins"] = [ep("broken", "toy_plugin.broken", "prbench.plugins")]
+    with pytest.warns(plugins.PluginWarning):
+        with pytest.raises(UnknownNameError) as e:
+            regs["losses"].canonical("soft_margin_triplet")
+    assert "failed to load" in e.value.hint and "plugin 'broken'" in e.value.hint and "boom at import" in e.value.hint
+
+
+def test_a_broken_plugin_card_is_one_row_of_list_and_the_others_still_list(tmp_path, capsys, monkeypatch):
+    """Issue 28: one plugin card with a bad key made ``prbench list methods`` exit 2 for everything."""
+    from prbench.cli import main
+
+    cards = tmp_path / "cards" / "methods"
+    cards.mkdir(parents=True)
+    (cards / "bad_net.yaml").write_text("name: bad_net\nbase: prbench:methods/_base.yaml\nmodel: {output_dimm: 16}\n")
+    assert main(["--cards", str(tmp_path / "cards"), "list", "methods"]) == 0
+    out, err = capsys.readouterr()
+    assert "bad_net" in out and "(broken:" in out and "bad_net" in err and "cannot be loaded" in err
+    assert "soe" in out and "pn_vlad" in out                  # the built-ins are listed as ever
+    assert main(["--cards", str(tmp_path / "cards"), "run", "--methods", "soe", "--synthetic", "--profile", "smoke",
+                 "--dry-run", "--datasets", "oxford"]) == 0   # another method's run is not stopped by it
+    assert "bad_net" not in capsys.readouterr().err

@@ -156,7 +156,7 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
     shorter = ["--set", "train.epochs=2"] if loss.startswith("sign") else \
         ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
-    # the constant loss on two methods: its weights cannot move in any network (no gradient; the
+    # the constant loss on two methods: its weights cannot move in any network (a zero gradient; the
     # optimiser's update of a zero gradient is zero), so its ratio is 1 by construction and the
     # check's verdict does not depend on the method; pcan's dropout (drawn from a fixed seed by
     # the objective) and pn_vlad's T-Net batch norms are the paths that could still move it

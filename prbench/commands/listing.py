@@ -34,12 +34,27 @@ def _kind(name: str) -> str:
     raise UnknownNameError("kind to list", name, KINDS)
 
 
+def _broken(kind: str, e, error) -> list:
+    """The row of a card that cannot be loaded: its name, where it comes from and why, so that one
+    broken card (a plugin's) never hides the others."""
+    import logging
+
+    logging.getLogger("prbench.plugins").warning("warning: %s %r (%s) cannot be loaded: %s", kind, e.name,
+                                                 e.source, error.message)
+    return [e.name, ", ".join(e.aliases) or "-", f"(broken: {error.message.splitlines()[0]})"]
+
+
 def _rows_datasets(entries):
     from ..catalog import load_card
+    from ..errors import PrbenchError
 
     rows = []
     for e in entries:
-        card = load_card("datasets", e.name).data
+        try:
+            card = load_card("datasets", e.name).data
+        except PrbenchError as err:
+            rows.append(_broken("dataset", e, err) + ["", "-", "-", e.source])
+            continue
         role = "test only" if not card.get("runs", {}).get("train") else "train + test"
         rows.append([e.name, ", ".join(e.aliases) or "-", card.get("title", ""), card.get("source", ""),
                      card.get("twin") or card.get("twin_of") or "-", role, e.source])
@@ -48,13 +63,18 @@ def _rows_datasets(entries):
 
 def _rows_methods(entries):
     from ..catalog import load_card
+    from ..errors import PrbenchError
     from ..models import count_parameters
 
     rows = []
     for e in entries:
-        card = load_card("methods", e.name).data
+        try:
+            card = load_card("methods", e.name).data
+            params = count_parameters(e.name, profile="paper")
+        except PrbenchError as err:
+            rows.append(_broken("method", e, err) + ["–", "-", e.source])
+            continue
         loss = card.get("loss", {}).get("name", "-") if isinstance(card.get("loss"), dict) else card.get("loss", "-")
-        params = count_parameters(e.name, profile="paper")
         rows.append([e.name, ", ".join(e.aliases) or "-", card.get("title", ""), f"{params / 1e6:.2f} M",
                      loss, e.source])
     return ["name", "aliases", "title", "parameters (paper)", "default loss", "from"], rows
@@ -62,10 +82,15 @@ def _rows_methods(entries):
 
 def _rows_tables(entries):
     from ..catalog import load_card
+    from ..errors import PrbenchError
 
     rows = []
     for e in entries:
-        card = load_card("tables", e.name).data
+        try:
+            card = load_card("tables", e.name).data
+        except PrbenchError as err:
+            rows.append(_broken("table", e, err) + [e.source])
+            continue
         rows.append([e.name, ", ".join(e.aliases) or "-", card.get("title", ""), e.source])
     return ["name", "aliases", "title", "from"], rows
 

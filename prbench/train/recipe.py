@@ -198,8 +198,20 @@ def check_card(card: Card, loss: CallSpec | None = None, miner: Any = None, reci
     """Every value of a card's training recipe, loss and miner checked, without data or a model:
     what ``prbench run``/``train``/``tables`` call before any work starts. ``loss``/``miner``/
     ``recipe``: what the card was resolved to (built here, not resolved again)."""
+    from ..contracts import ContractError, check_loss, origin
+
     recipe = recipe or Recipe.from_card(card)
-    build_run_loss(card, loss if loss is not None else loss_spec(card))
+    spec = loss if loss is not None else loss_spec(card)
+    try:
+        fn, _ = build_run_loss(card, spec)
+    except TypeError as e:     # the registered object is not a factory of the loss
+        raise ContractError(f"method card {card.name!r} ({card.path}): the loss {spec.name!r} "
+                            f"({origin(LOSSES, spec.name)}) could not be made from the card's parameters "
+                            f"{_given(spec)}: {e}",
+                            hint="register a factory: a class whose instances are the loss, or a function that "
+                                 "takes the loss's parameters and returns the loss (docs/plugins.md, "
+                                 "section 'The contracts, checked before any data')") from e
+    check_loss(card, spec.name, fn)
     build_card_miner(card, miner)
     return recipe
 
