@@ -35,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "regress": "regress",
     "import": "import_weights",
     "export": "export_weights",
+    "plugin": "plugin",
 }
 
 log = logging.getLogger("prbench")

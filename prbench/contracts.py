@@ -26,7 +26,7 @@ import torch
 from .cards import Card
 from .errors import CardError
 
-__all__ = ["ContractError", "origin", "check_network", "check_loss", "NORM_TOLERANCE"]
+__all__ = ["ContractError", "origin", "check_network", "check_training", "check_loss", "NORM_TOLERANCE"]
 
 #: how far from 1 a descriptor's L2 norm may be (float32 rounding of a normalisation is ~1e-7)
 NORM_TOLERANCE = 1e-3
@@ -143,6 +143,43 @@ def check_network(card: Card) -> None:
                                  "card's model.output_dim: end forward() with torch.nn.functional.normalize(x, dim=1) "
                                  "(docs/plugins.md, section 'The contracts, checked before any data')")
     _checked.add(key)
+
+
+def check_training(card: Card) -> None:
+    """What training needs of the card's network beyond the descriptor contract (``prbench plugin
+    check``): in training mode every trainable parameter gets a finite gradient; in eval mode the
+    same clouds give the same descriptors, and a cloud's descriptor does not depend on the others
+    in its batch."""
+    from .models import build_model
+
+    model_section = card.data.get("model") or {}
+    points = int(model_section.get("num_points", 4096))
+    with torch.random.fork_rng():
+        torch.manual_seed(1)
+        net = build_model(card).train()
+        x = torch.rand(4, points, 3) * 2 - 1
+        y = net(x)
+        (y @ torch.randn(y.shape[1])).sum().backward()
+        none = [n for n, q in net.named_parameters() if q.requires_grad and q.grad is None]
+        bad = [n for n, q in net.named_parameters() if q.grad is not None and not torch.isfinite(q.grad).all()]
+        net.eval()
+        with torch.no_grad():
+            a, b, alone = net(x[:3]), net(x[:3]), net(x[:1])
+    problems = []
+    if none:
+        problems.append(f"{len(none)} trainable parameter(s) get no gradient: {', '.join(none[:5])}")
+    if bad:
+        problems.append(f"non-finite gradients in {', '.join(bad[:5])}")
+    if not torch.equal(a, b):
+        problems.append("in eval mode the same clouds give other descriptors (randomness left on in eval mode?)")
+    elif not torch.allclose(a[:1], alone, atol=1e-5):
+        problems.append(f"a cloud's descriptor depends on the other clouds of its batch in eval mode "
+                        f"(max difference {float((a[:1] - alone).abs().max()):.2e})")
+    if problems:
+        raise ContractError(f"{_where(card)}: the network breaks the training contract: " + "; ".join(problems),
+                            hint="every parameter a card trains must reach the loss, and evaluation must be a "
+                                 "function of each cloud alone (docs/plugins.md, section 'The contracts, "
+                                 "checked before any data')")
 
 
 def _block_hint(role: str, model: dict) -> str:

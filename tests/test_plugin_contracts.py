@@ -231,3 +231,24 @@ def test_set_reaches_a_plugin_losss_own_parameter(plugin, tmp_path):
     finally:
         remove_card_root(plugin.parent)
         rescan_cards()
+
+
+def test_plugin_check_passes_on_the_example_plugin(capsys):
+    pytest.importorskip("prbench_gem", reason="the example plugin is not installed (pip install -e ./examples/plugin)")
+    assert main(["plugin", "check", "prbench-gem"]) == 0
+    out = capsys.readouterr().out
+    assert "method pn_gem" in out and "loss batch_hard_triplet" in out and "FAILED" not in out
+    assert "checks passed" in out
+
+
+def test_plugin_check_fails_on_a_model_that_is_not_normalised(plugin, capsys):
+    model, _, _ = CASES["class_not_normalised"]
+    _card(plugin, "unnormalised_net", model=model)
+    _card(plugin, "fine_net")
+    rc = main(["--plugin", "brokenplug", "--cards", str(plugin.parent), "plugin", "check", "brokenplug"])
+    out = capsys.readouterr().out
+    assert rc == 1, out
+    line = next(ln for ln in out.splitlines() if "unnormalised_net" in ln and "FAILED" in ln)
+    assert "not L2-normalised" in line
+    assert "loss plug_per_query" in out and "not a scalar" in out          # its losses are checked too
+    assert not [ln for ln in out.splitlines() if "fine_net" in ln and "FAILED" in ln]
