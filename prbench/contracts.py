@@ -18,15 +18,17 @@ state left as it was, so that nothing a run computes afterwards depends on it.
 
 from __future__ import annotations
 
+import contextlib
 import json
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import torch
 
 from .cards import Card
-from .errors import CardError
+from .errors import CardError, PrbenchError
 
-__all__ = ["ContractError", "origin", "check_network", "check_training", "check_loss", "NORM_TOLERANCE"]
+__all__ = ["ContractError", "PluginCodeError", "origin", "check_network", "check_training", "check_loss",
+           "plugin_failure", "naming_plugin_code", "NORM_TOLERANCE"]
 
 #: how far from 1 a descriptor's L2 norm may be (float32 rounding of a normalisation is ~1e-7)
 NORM_TOLERANCE = 1e-3
@@ -36,6 +38,57 @@ _checked: set[str] = set()
 
 class ContractError(CardError):
     """A method's network or loss that does not keep the contract prbench's engine relies on."""
+
+
+class PluginCodeError(PrbenchError):
+    """An exception raised inside a plugin's code while prbench ran it (a forward, a loss call)."""
+
+
+#: top-level packages that are not a plugin's (prbench's own, the platform's)
+_NOT_PLUGIN = {"prbench", "torch", "numpy", "builtins", "contextlib", "functools", "threading", "concurrent"}
+
+
+@contextlib.contextmanager
+def naming_plugin_code(what: Callable[[], str]) -> Iterator[None]:
+    """Re-raise an exception from a plugin's code as :func:`plugin_failure` names it (``what()``:
+    what prbench was doing); any other as it is."""
+    try:
+        yield
+    except Exception as e:
+        named = plugin_failure(e, what())
+        if named is None:
+            raise
+        raise named from e
+
+
+def plugin_failure(error: BaseException, what: str) -> PluginCodeError | None:
+    """``error`` named with the plugin code it was raised in (the innermost frame of a package
+    outside prbench, the platform and the standard library: its module, function and line), or
+    None where no plugin frame is on its traceback (prbench's own error, shown as it is).
+    ``what``: what prbench was doing (``training method card 'x', step 12``). Raise the result
+    ``from error``: ``-v`` prints the whole traceback."""
+    import sys
+    import sysconfig
+    import traceback
+
+    if isinstance(error, (PrbenchError, KeyboardInterrupt)):
+        return None
+    stdlib = sysconfig.get_paths().get("stdlib", "\0")
+    frames = traceback.extract_tb(error.__traceback__)
+    plugin = None
+    for f in frames:
+        module = next((m for m in list(sys.modules.values())
+                       if getattr(m, "__file__", None) == f.filename), None)
+        top = module.__name__.split(".")[0] if module is not None else None
+        if top and top not in _NOT_PLUGIN and not f.filename.startswith(stdlib):
+            plugin = (module.__name__, f)
+    if plugin is None:
+        return None
+    module, f = plugin
+    return PluginCodeError(f"{what}: the plugin code in {module} ({f.name}, {f.filename}:{f.lineno}) raised "
+                           f"{type(error).__name__}: {error}",
+                           hint="run with -v for the whole traceback; `prbench plugin check NAME` runs the "
+                                "plugin's contract checks")
 
 
 def origin(registry, name: str) -> str:

@@ -42,6 +42,15 @@ CLASSES_SRC = """
         def forward(self, points):
             return self.fc(points).amax(1) * 3.0
 
+    class FailsInTraining(nn.Module):
+        def __init__(self, output_dim=16):
+            super().__init__()
+            self.fc = nn.Linear(3, output_dim)
+        def forward(self, points):
+            if self.training:
+                raise ValueError("boom in training mode")
+            return F.normalize(self.fc(points).amax(1), dim=1)
+
     class NineteenWide(nn.Module):
         def __init__(self, output_dim=16):
             super().__init__()
@@ -252,3 +261,20 @@ def test_plugin_check_fails_on_a_model_that_is_not_normalised(plugin, capsys):
     assert "not L2-normalised" in line
     assert "loss plug_per_query" in out and "not a scalar" in out          # its losses are checked too
     assert not [ln for ln in out.splitlines() if "fine_net" in ln and "FAILED" in ln]
+
+
+def test_an_error_raised_later_in_plugin_code_names_the_plugin(plugin, synthetic_smoke_root, tmp_path, capsys):
+    """A forward that keeps the contracts in eval mode and raises in training mode: the error at
+    the first step names the plugin's module, function and line, and what prbench was doing; -v
+    keeps the traceback."""
+    _card(plugin, "fails_later", model="  class: brokenplug:FailsInTraining\n  backbone: null\n  aggregator: null\n"
+                                        "  head: null\n  attention: null")
+    args = ["--plugin", "brokenplug", "--cards", str(plugin.parent), "run", "--methods", "fails_later", "--datasets",
+            "oxford", "--synthetic", "--data-root", str(synthetic_smoke_root), "--profile", "smoke", "--results",
+            str(tmp_path / "res"), "--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
+    assert main(["-q", *args]) == 2
+    err = capsys.readouterr().err
+    assert "training method card 'fails_later', step 0: the plugin code in brokenplug (forward, " in err, err
+    assert "raised ValueError: boom in training mode" in err and "Traceback" not in err
+    assert main(["-v", *args]) == 2
+    assert "Traceback" in capsys.readouterr().err

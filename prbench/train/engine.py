@@ -25,6 +25,7 @@ from ..cards import Card
 from ..data.tuples import CloudStore, QueryTuple, epoch_batches, epoch_order, random_angles, rotate_z, sample_tuple
 from ..progress import progress_enabled
 from ..embed import embed_clouds
+from ..contracts import naming_plugin_code
 from ..errors import PrbenchError
 from ..atomic import atomic_write_json, stable_hash
 
@@ -33,14 +34,12 @@ from .checkpoint import (CHECKPOINT_FORMAT, _build_model, _checkpoint_files, che
 from .distributed import _Dist, _Signals
 from .logs import _LogFile
 from .optim import build_optimizer
-from .recipe import (EpochSchedule, Recipe, bn_decay, build_card_miner, build_run_loss, model_hash,
-                     weights_digest)
+from .recipe import EpochSchedule, Recipe, bn_decay, build_card_miner, build_run_loss, model_hash, weights_digest
 from .records import (CURVE_STEPS, EpochStats, TrainingCurve, TrainingDiverged, TrainingInterrupted, TrainResult,
                       rng_states, set_rng_states)
 from .step import _seed_everything, train_step, validation_loss
 
 log = logging.getLogger("prbench.train")
-
 
 _KEEP = 2
 
@@ -386,8 +385,9 @@ class _Engine:
             finite[0] = agree(ok)
             return finite[0]
 
-        loss = train_step(self.model, self.loss_fn, clouds, queries, r.positives, r.negatives,
-                          accumulate=r.accumulate, agree_finite=agreed, no_sync=no_sync)
+        with naming_plugin_code(lambda: f"training method card {self.card.name!r}, step {self.step}"):
+            loss = train_step(self.model, self.loss_fn, clouds, queries, r.positives, r.negatives,
+                              accumulate=r.accumulate, agree_finite=agreed, no_sync=no_sync)
         value = float(loss)
         if not finite[0]:
             self.optimizer.zero_grad(set_to_none=True)
