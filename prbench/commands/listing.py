@@ -39,8 +39,8 @@ def _broken(kind: str, e, error) -> list:
     broken card (a plugin's) never hides the others."""
     import logging
 
-    logging.getLogger("prbench.plugins").warning("warning: %s %r (%s) cannot be loaded: %s", kind, e.name,
-                                                 e.source, error.message)
+    logging.getLogger("prbench.plugins").warning("warning: %s %r (%s) cannot be loaded: %s%s", kind, e.name,
+                                                 e.source, error.message, f" ({error.hint})" if error.hint else "")
     return [e.name, ", ".join(e.aliases) or "-", f"(broken: {error.message.splitlines()[0]})"]
 
 
