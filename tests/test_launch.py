@@ -13,7 +13,7 @@ from prbench.cli import main
 
 # shorter than the smoke profile's schedule, so that the test takes CI seconds
 SHORT = ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=8"]
-OUTPUTS = ["baseline.md", "baseline.csv", "learning.md", "learning.csv"]
+OUTPUTS = ["baseline.md", "baseline.csv", "learning-baseline.md", "learning-baseline.csv"]   # a part of the tables: its own learning table
 
 
 def _tables(root, results, *extra):

@@ -78,6 +78,13 @@ LOSSES_SRC = """
         def __call__(self, query, positives, negatives, other_negative):
             return (positives.detach() - query.detach()[:, None]).pow(2).sum(-1).mean().requires_grad_()
 
+    @LOSSES.register("plug_scaled_default")
+    class ScaledDefault:
+        def __init__(self, margin=0.5, scale=1.0):
+            self.margin, self.scale = margin, scale
+        def __call__(self, query, positives, negatives, other_negative):
+            return self.scale * (positives - query[:, None]).pow(2).sum(-1).mean()
+
     @LOSSES.register("plug_per_query")
     class PerQuery:
         def __init__(self, margin=0.5):
@@ -278,3 +285,27 @@ def test_an_error_raised_later_in_plugin_code_names_the_plugin(plugin, synthetic
     assert "raised ValueError: boom in training mode" in err and "Traceback" not in err
     assert main(["-v", *args]) == 2
     assert "Traceback" in capsys.readouterr().err
+
+
+def test_regress_update_does_not_record_a_plugin_authors_cell_into_prbenchs_reference(plugin, tmp_path, capsys,
+                                                                                        monkeypatch):
+    """Issue 28: a plugin repository's ``regress --update`` wrote its cell into the prbench
+    checkout's reference unless --reference was given. (A stand-in checkout here: nothing is
+    written into the real one even if the refusal failed.)"""
+    import prbench.commands.regress
+    import prbench.paths
+
+    checkout = tmp_path / "checkout"
+    (checkout / "results" / "reference").mkdir(parents=True)
+    monkeypatch.setattr(prbench.commands.regress, "_prbench_checkout", lambda: checkout)
+    monkeypatch.setattr(prbench.paths, "default_results_dir", lambda: checkout / "results")
+    monkeypatch.delenv("PRBENCH_RESULTS", raising=False)
+    _card(plugin, "fine_net")                                   # built-in blocks, its card outside prbench
+    _card(plugin, "plug_net", loss="{name: plug_scaled_default}")   # a plugin's loss
+    rc = main(["--plugin", "brokenplug", "--cards", str(plugin.parent), "regress", "--methods", "fine_net,plug_net",
+               "--update"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "into prbench's own reference" in err, err
+    assert "fine_net (card " in err and "plug_net (" in err
+    assert "--reference PATH" in err
+    assert not list((checkout / "results" / "reference").iterdir())

@@ -119,7 +119,10 @@ def test_smoke_tables_from_a_checkout_leave_the_committed_tables_alone(synthetic
     assert COMMITTED_PROFILE == "cpu"
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert (checkout_results / "smoke" / "baseline.md").is_file() and (checkout_results / "smoke" / "learning.md").is_file()
+    assert (checkout_results / "smoke" / "baseline.md").is_file()
+    # a part of the tables writes its own learning table, never over the one of all six
+    assert (checkout_results / "smoke" / "learning-baseline.md").is_file()
+    assert not (checkout_results / "smoke" / "learning.md").exists()
     assert not (checkout_results / "baseline.md").exists() and not (checkout_results / "learning.md").exists()
     assert f"wrote {checkout_results / 'smoke' / 'baseline.md'}" in out
     assert main([*args, "--results", str(tmp_path / "mine")]) == 0

@@ -80,6 +80,43 @@ def _reference_path(args: argparse.Namespace, store) -> Path:
     return committed if committed.is_file() else own
 
 
+def _prbench_checkout() -> Path | None:
+    from ..paths import checkout_root
+
+    return checkout_root()
+
+
+def _refuse_foreign_cells_in_prbenchs_reference(exps, ref_path: Path) -> None:
+    """``--update`` without ``--reference`` writes into the prbench checkout's reference: a plugin
+    method whose code lives outside that checkout (a plugin author's own repository) is refused
+    there, with the flag that writes its cell where its code is. prbench's own example plugin
+    (``examples/plugin``, inside the checkout) records into the checkout as the built-ins do."""
+    from ..errors import PrbenchError
+    from ..provenance import _packages_of, _sources
+
+    root = _prbench_checkout()
+    if root is None:
+        return
+    root = Path(root).resolve()
+    if root not in Path(ref_path).resolve().parents:
+        return
+    foreign = {}
+    for e in exps:
+        card = e.card()
+        if root not in Path(card.path).resolve().parents:
+            foreign.setdefault(e.method, f"card {card.path}")
+        for top in _packages_of(card, e.loss, e.miner):
+            files = [f for _, f in _sources(top)]
+            if files and not all(root in Path(f).resolve().parents for f in files):
+                foreign.setdefault(e.method, f"package {top}")
+    if foreign:
+        listed = ", ".join(f"{m} ({t})" for m, t in sorted(foreign.items()))
+        raise PrbenchError(f"--update would record {listed} into prbench's own reference {ref_path}, "
+                           f"though its code is not part of prbench",
+                           hint="pass --reference PATH in your plugin's repository (e.g. --reference "
+                                "tests/regress.csv), and the same --reference when you check it")
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -102,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
     exps = [experiment(m, "baseline", args.profile, args.overrides, seed=0) for m in methods]
     store = open_store(args)
     ref_path = _reference_path(args, store)
+    if args.update and not args.reference:
+        _refuse_foreign_cells_in_prbenchs_reference(exps, ref_path)
     reference = read_reference(ref_path) if (ref_path.is_file() or not args.update) else {}
     released = released_dir(args.released)
     # REFERENCE_THREADS unless told, whatever the profile: the reference was made on it

@@ -18,7 +18,9 @@ DESCRIPTION = """Regenerate the tables of the SOE-Net paper (baseline, refinemen
 dimension, margin) from stored runs, training (or resuming) the runs that are missing: cells shared
 between tables are trained once. Writes <results>/<table>.md and .csv (measured beside the paper's
 numbers), <results>/figures/recall_at_n_<protocol>.png, and <results>/learning.md and .csv (each
-run of those tables: its untrained and trained recall) with <results>/figures/training_curves.png.
+run of those tables: its untrained and trained recall) with <results>/figures/training_curves.png;
+with --tables naming some of the tables, learning-<tables>.md and training_curves-<tables>.png
+instead, so the learning table of all of them is not replaced by a part.
 
 examples:
   prbench tables --synthetic --profile smoke
@@ -248,11 +250,14 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
     caption = (f"*Profile `{profile}`, data: {data_desc}, {len(seeds)} seed{'s' if len(seeds) != 1 else ''}, "
                f"code {code}{f', made on {where}' if where else ''}; every distinct run of the tables "
                f"{', '.join(s.name for s in specs)}.*")
-    atomic_write_text(out / "learning.md", render_learning(rows, caption))
-    _write_csv(out / "learning.csv", rows, LEARNING_COLUMNS, {"data": data_desc, "code_version": code})
-    print(f"wrote {out / 'learning.md'} and .csv")
+    from ..catalog import TABLES
+
+    part = "" if {s.name for s in specs} == set(TABLES.names()) else "-" + "-".join(s.name for s in specs)
+    atomic_write_text(out / f"learning{part}.md", render_learning(rows, caption))
+    _write_csv(out / f"learning{part}.csv", rows, LEARNING_COLUMNS, {"data": data_desc, "code_version": code})
+    print(f"wrote {out / f'learning{part}.md'} and .csv")
     if histories:
-        path = out / "figures" / "training_curves.png"
+        path = out / "figures" / f"training_curves{part}.png"
         training_curves_figure(histories, path, f"Training curves, profile {profile}, {data_desc}")
         print(f"wrote {path}")
 
