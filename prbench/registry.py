@@ -146,6 +146,8 @@ class Registry:
             k = normalise(key)
             if k in self._keys:
                 first = self._entries[self._keys[k]]
+                if first.obj is obj and first.name == canonical:
+                    return obj          # the same object by a second route (a decorator and an entry point)
                 if plugin is not None and not self._loading:
                     warnings.warn(f"{plugin}: {self.kind} {key!r} is already registered (from "
                                   f"{first.source}); keeping it and ignoring the plugin's",

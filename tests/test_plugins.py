@@ -148,3 +148,22 @@ def test_a_broken_plugin_card_is_one_row_of_list_and_the_others_still_list(tmp_p
     assert main(["--cards", str(tmp_path / "cards"), "run", "--methods", "soe", "--synthetic", "--profile", "smoke",
                  "--dry-run", "--datasets", "oxford"]) == 0   # another method's run is not stopped by it
     assert "bad_net" not in capsys.readouterr().err
+
+
+def test_one_object_registered_by_a_decorator_and_an_entry_point_is_one_name_without_a_warning(fresh, tmp_path):
+    """Issue 28: a module whose loss registers itself with the decorator and is also named by a
+    ``prbench.losses`` entry point warned "already registered"; the same object by two routes is
+    one registration (another object under a taken name still warns: the test above)."""
+    table, regs = fresh
+    (tmp_path / "toy_plugin" / "both.py").write_text(textwrap.dedent("""
+        from toy_plugin import CATALOG
+        @CATALOG.losses.register("both_loss")
+        def both_loss(q, p, n, o):
+            return 1.0
+    """))
+    table["prbench.losses"] = [ep("both_loss", "toy_plugin.both:both_loss", "prbench.losses")]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        names = regs["losses"].names()
+    assert "both_loss" in names
+    assert [str(w.message) for w in caught] == []
