@@ -207,7 +207,7 @@ def check_training(card: Card) -> None:
 
     model_section = card.data.get("model") or {}
     points = int(model_section.get("num_points", 4096))
-    with torch.random.fork_rng():
+    with torch.random.fork_rng(), naming_plugin_code(lambda: f"{_where(card)}: training mode"):
         torch.manual_seed(1)
         net = build_model(card).train()
         x = torch.rand(4, points, 3) * 2 - 1

@@ -74,12 +74,14 @@ def run(args: argparse.Namespace) -> int:
     packages = packages_of(args.name)
     rows: list[list[str]] = []
 
-    def record(part: str, check: str, fn) -> None:
+    def record(part: str, check: str, fn) -> bool:
         try:
             fn()
             rows.append([part, check, "ok", ""])
+            return True
         except PrbenchError as e:
             rows.append([part, check, "FAILED", e.message + (f" ({e.hint})" if e.hint else "")])
+            return False
 
     def of_plugin(entry) -> bool:
         return any(p in entry.source for p in packages) or any(p.replace("_", "-") in entry.source for p in packages)
@@ -97,9 +99,10 @@ def run(args: argparse.Namespace) -> int:
         part = f"method {entry.name}"
         for prof in PROFILES_CHECKED:
             record(part, f"card at {prof}", lambda prof=prof: load_card("methods", entry.name, profile=prof))
-        record(part, f"network and loss at {args.profile}",
-               lambda: experiment(entry.name, "baseline", args.profile))
-        record(part, f"training at {args.profile}", lambda: check_training(card))
+        if record(part, f"network and loss at {args.profile}", lambda: experiment(entry.name, "baseline", args.profile)):
+            record(part, f"training at {args.profile}", lambda: check_training(card))
+        else:
+            rows.append([part, f"training at {args.profile}", "skipped", "the network or loss contract fails"])
     probe = Card("method", "plugin-check", "(prbench plugin check)",
                  {"model": {"output_dim": 16}, "train": {"positives": 2, "negatives": 8}})
     for entry in LOSSES.entries():
