@@ -6,6 +6,7 @@ declares, and the card, as the page writes it, resolves, keeps the contracts and
 from __future__ import annotations
 
 import re
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -32,16 +33,48 @@ def test_the_pages_entry_points_are_the_example_plugins():
         assert declared[group] == entries, group
 
 
-def test_the_pages_method_card_resolves_keeps_the_contracts_and_runs(tmp_path, synthetic_smoke_root, capsys):
+def test_the_pages_method_card_runs_and_goes_into_a_table_and_into_regress(tmp_path, synthetic_smoke_root, capsys):
+    """The page's card, as written (renamed beside the installed pn_gem), through ``run``, a
+    table spec with the page's variant line beside a built-in, and ``regress --update`` then
+    ``regress`` with the plugin's own ``--reference``."""
     pytest.importorskip("prbench_gem", reason="the example plugin is not installed (pip install -e ./examples/plugin)")
     (page,) = snippets("yaml")
     card = yaml.safe_load(page)
     assert card["base"] == "prbench:methods/_base.yaml"
-    card["name"] = "doc_pn_gem"                  # beside the installed pn_gem, under another name
-    cards = tmp_path / "cards" / "methods"
-    cards.mkdir(parents=True)
-    (cards / "doc_pn_gem.yaml").write_text(yaml.safe_dump(card))
-    rc = main(["--cards", str(tmp_path / "cards"), "run", "--methods", "doc_pn_gem", "--datasets", "oxford",
-               "--synthetic", "--data-root", str(synthetic_smoke_root), "--profile", "smoke", "--dry-run"])
-    assert rc == 0, capsys.readouterr().err
+    card["name"] = "doc_pn_gem"
+    cards = tmp_path / "cards"
+    (cards / "methods").mkdir(parents=True)
+    (cards / "methods" / "doc_pn_gem.yaml").write_text(yaml.safe_dump(card))
+    variant = re.search(r"`(\{label: PN_GeM, method: pn_gem\})`", DOC.read_text()).group(1)
+    (cards / "results" / "specs").mkdir(parents=True)          # a card root is laid out like a checkout
+    (cards / "results" / "specs" / "doc_table.yaml").write_text(textwrap.dedent(f"""
+        name: doc_table
+        title: "PN_GeM beside PointNetVLAD"
+        protocol: baseline
+        datasets: [oxford]
+        metrics: [recall_at_1]
+        rows: [variant]
+        columns: [metric]
+        variants:
+          - {variant.replace("pn_gem", "doc_pn_gem")}
+          - {{label: PN_VLAD, method: pn_vlad}}
+    """))
+    data = ["--synthetic", "--data-root", str(synthetic_smoke_root)]
+    short = ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
+    res = tmp_path / "res"
+    common = ["-q", "--cards", str(cards)]
+    assert main([*common, "run", "--methods", "doc_pn_gem", "--datasets", "oxford", *data, "--profile", "smoke",
+                 "--results", str(res), *short]) == 0, capsys.readouterr().err
     assert "doc_pn_gem" in capsys.readouterr().out
+    assert main([*common, "tables", "--tables", "doc_table", *data, "--profile", "smoke", "--results", str(res),
+                 *short]) == 0, capsys.readouterr().err
+    table = (res / "doc_table.md").read_text()
+    assert re.search(r"\| PN_GeM +\| \d+\.\d\d \[", table), table              # measured, with its interval
+    ref = tmp_path / "regress.csv"                        # the plugin's own reference
+    assert main([*common, "regress", "--methods", "doc_pn_gem", "--reference", str(ref), "--update", *data,
+                 "--results", str(res)]) == 0, capsys.readouterr().err
+    assert "doc_pn_gem/synth-oxford" in ref.read_text()
+    capsys.readouterr()
+    assert main([*common, "regress", "--methods", "doc_pn_gem", "--reference", str(ref), *data,
+                 "--results", str(res)]) == 0
+    assert "no regression" in capsys.readouterr().out
