@@ -221,20 +221,14 @@ def test_the_checks_leave_torchs_random_state_alone(plugin):
 def test_set_reaches_a_plugin_losss_own_parameter(plugin, tmp_path):
     """Issue 28: ``--set loss.scale=2`` said "unknown key 'loss.scale'" for a plugin loss that
     takes ``scale``; it now reaches the loss, checked against its signature."""
-    from prbench.catalog import LOSSES, rescan_cards
+    from prbench.catalog import rescan_cards
     from prbench.errors import PrbenchError
     from prbench.experiment import experiment
     from prbench.paths import add_card_root, remove_card_root
 
-    @LOSSES.register("plug_scaled")
-    class Scaled:
-        def __init__(self, margin=0.5, scale=1.0):
-            self.margin, self.scale = margin, scale
+    import brokenplug  # noqa: F401  (registers its losses, plug_scaled_default with its scale among them)
 
-        def __call__(self, query, positives, negatives, other_negative):
-            return self.scale * (positives - query[:, None]).pow(2).sum(-1).mean()
-
-    _card(plugin, "scaled_net", loss="{name: plug_scaled}")
+    _card(plugin, "scaled_net", loss="{name: plug_scaled_default}")
     add_card_root(plugin.parent)
     rescan_cards()
     try:
