@@ -30,7 +30,7 @@ from .plugins import Discovery
 from .registry import Registry
 
 __all__ = [
-    "Catalog", "CATALOG", "METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES", "PROFILES",
+    "Catalog", "CATALOG", "METHODS", "BLOCKS", "LOSSES", "MINERS", "DATASETS", "TABLES", "PROFILES", "PERTURBATIONS",
     "get_registry", "load_card", "rescan_cards", "profile", "profile_list", "profile_names",
     "card_folders", "profiles_file", "PRBENCH_BUILTINS",
 ]
@@ -48,9 +48,10 @@ KINDS: dict[str, tuple[str, str | None]] = {
     "datasets": ("dataset", "add a dataset with a card in datasets/ (or a plugin, docs/plugins.md)"),
     "tables": ("table", "add a table with a spec in results/specs/ (or a plugin, docs/plugins.md)"),
     "profiles": ("profile", "add a profile to methods/_profiles.yaml"),
+    "perturbations": ("perturbation", None),
 }
 #: kinds whose plugins come from entry points (profiles come from the card folders only)
-PLUGIN_KINDS = ("methods", "blocks", "losses", "miners", "datasets", "tables")
+PLUGIN_KINDS = ("methods", "blocks", "losses", "miners", "datasets", "tables", "perturbations")
 
 
 def card_folders(kind: str) -> Callable[[Registry], None]:
@@ -87,6 +88,7 @@ PRBENCH_BUILTINS: dict[str, Builtins] = {
     "datasets": card_folders("datasets"),
     "tables": card_folders("tables"),
     "profiles": _load_profiles,
+    "perturbations": ["prbench.data.perturb"],
 }
 
 
@@ -212,6 +214,7 @@ CATALOG = Catalog()
 METHODS = CATALOG.registries["methods"]
 BLOCKS = CATALOG.registries["blocks"]
 LOSSES = CATALOG.registries["losses"]
+PERTURBATIONS = CATALOG.registries["perturbations"]
 MINERS = CATALOG.registries["miners"]
 DATASETS = CATALOG.registries["datasets"]
 TABLES = CATALOG.registries["tables"]

@@ -33,6 +33,7 @@ COMMANDS: dict[str, str] = {
     "runs": "runs",
     "tables": "tables",
     "regress": "regress",
+    "robust": "robust",
     "import": "import_weights",
     "export": "export_weights",
     "plugin": "plugin",

@@ -5,8 +5,9 @@ runs up to ``--jobs N`` of them at once, each in a fresh process on this machine
 submits one job per run through submitit (:mod:`prbench._slurm`). A job is :func:`train_cell`: it
 takes the command's resolved :class:`~prbench.experiment.Experiment` from its :class:`CellSpec`
 (no torch object is pickled), builds a Runner on the spec's data, store, device and threads,
-checks that it computes the run id the command planned, trains the run under its lock (resuming from its last checkpoint) and evaluates it; the command
-then renders from the stored metrics exactly as inline does. A run already trained, locked by a
+checks that it computes the run id the command planned, trains the run under its lock (resuming
+from its last checkpoint) and evaluates it; the command then renders from the stored metrics
+exactly as inline does. A run already trained, locked by a
 live process, or with a live job recorded in ``<run>/job.json`` is not dispatched again.
 """
 

@@ -17,7 +17,7 @@ examples:
   prbench list losses
 """
 
-KINDS = ["methods", "losses", "datasets", "tables", "blocks", "miners", "profiles"]
+KINDS = ["methods", "losses", "datasets", "tables", "blocks", "miners", "perturbations", "profiles"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
