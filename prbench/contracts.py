@@ -26,6 +26,7 @@ import torch
 
 from .cards import Card
 from .errors import CardError, PrbenchError
+from .plugins import NOT_PLUGINS
 
 __all__ = ["ContractError", "PluginCodeError", "origin", "check_network", "check_training", "check_loss",
            "plugin_failure", "naming_plugin_code", "NORM_TOLERANCE"]
@@ -44,8 +45,6 @@ class PluginCodeError(PrbenchError):
     """An exception raised inside a plugin's code while prbench ran it (a forward, a loss call)."""
 
 
-#: top-level packages that are not a plugin's (prbench's own, the platform's)
-_NOT_PLUGIN = {"prbench", "torch", "numpy", "builtins", "contextlib", "functools", "threading", "concurrent"}
 
 
 @contextlib.contextmanager
@@ -80,7 +79,7 @@ def plugin_failure(error: BaseException, what: str) -> PluginCodeError | None:
         module = next((m for m in list(sys.modules.values())
                        if getattr(m, "__file__", None) == f.filename), None)
         top = module.__name__.split(".")[0] if module is not None else None
-        if top and top not in _NOT_PLUGIN and not f.filename.startswith(stdlib):
+        if top and top not in NOT_PLUGINS and not f.filename.startswith(stdlib):
             plugin = (module.__name__, f)
     if plugin is None:
         return None

@@ -173,9 +173,6 @@ def stored_outcomes(run, es) -> QueryOutcomes | None:
         desc, lens = z["descriptors"], z["run_lengths"].tolist()
     if lens != [len(f) for f in es.database_files]:
         return None
-    offsets = np.concatenate([[0], np.cumsum(lens)])
-    database = [desc[offsets[m]:offsets[m + 1]] for m in range(len(lens))]
-    queries = [database[n][rows] for n, rows in enumerate(es.query_rows)]
-    outcomes = average_recall(database, queries, es).outcomes     # carries es.data_hash
+    outcomes = average_recall(*es.runs_of(desc), es).outcomes     # carries es.data_hash
     atomic_save(path, outcomes.save)               # the same bytes whoever writes it
     return outcomes

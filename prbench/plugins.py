@@ -38,9 +38,14 @@ from .cards import register_cards
 from .errors import PrbenchError
 from .registry import FAILED_PLUGINS, PluginWarning, Registry, registering_as
 
-__all__ = ["PluginWarning", "Discovery", "entry_points", "disabled", "import_plugin_modules", "reset_cache"]
+__all__ = ["PluginWarning", "NOT_PLUGINS", "Discovery", "entry_points", "disabled", "import_plugin_modules", "reset_cache"]
 
 log = logging.getLogger("prbench.plugins")
+
+#: top-level packages whose code is prbench's or the platform's, never a plugin's: left out of a
+#: run identity's plugin code (prbench.provenance) and of the frames an error names as plugin code
+#: (prbench.contracts; the standard library is told by its path)
+NOT_PLUGINS = frozenset({"prbench", "torch", "builtins", "numpy", "functools"})
 
 GROUP_PREFIX = "prbench."
 MODULES_GROUP = "prbench.plugins"

@@ -27,10 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-
-#: top-level packages whose code is prbench's or the platform's (covered by the numerics version
-#: and the execution record), never recorded as a plugin
-NOT_PLUGINS = frozenset({"prbench", "torch", "builtins", "numpy", "functools"})
+from .plugins import NOT_PLUGINS  # prbench's own code (the numerics version covers it) and the platform's
 
 
 def _target(spec: Any, registry) -> Any:

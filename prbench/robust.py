@@ -43,10 +43,9 @@ def robust_point(runner, run, exp, dataset: str, point: Point) -> dict:
     from .data.perturb import perturb_clouds
     from .data.tuples import load_clouds
     from .embed import embed_clouds
+    from .errors import PrbenchError
     from .evaluate import average_recall
     from .intervals import read_outcomes
-
-    from .errors import PrbenchError
 
     es = runner.evaluation_set(dataset)
     if any((rows < 0).any() for rows in es.query_rows):
@@ -67,35 +66,29 @@ def robust_point(runner, run, exp, dataset: str, point: Point) -> dict:
     runner.evaluate(run, exp, dataset)              # the clean evaluation and its descriptors, stored
     with np.load(run.descriptors_path(es.dataset)) as z:
         desc, lens = z["descriptors"], z["run_lengths"].tolist()
-    offsets = np.concatenate([[0], np.cumsum(lens)])
-    database = [desc[offsets[m]:offsets[m + 1]] for m in range(len(lens))]
+    database, queries = es.runs_of(desc)
     t0 = time.perf_counter()
     clouds = 0
-    if _identity(point):
-        queries = [database[n][rows] for n, rows in enumerate(es.query_rows)]
-    else:
+    if not _identity(point):
         card = exp.card()
         model = runner._model(run, card)
         recipe = exp.training_recipe()
-
-        def embed_perturbed(files: list[str], keys: list[int]) -> np.ndarray:
-            raw = load_clouds(runner.source.root, files, recipe.num_points, progress=False)
-            moved = perturb_clouds(raw, point.perturbation, point.size, seed=point.seed, indices=keys)
-            return embed_clouds(model, moved, batch_size=recipe.eval_batch_size, device=runner.device)
-
-        # a cloud's draw is keyed by its place in the set's database order, so a query is perturbed
-        # alike whether it is embedded as a query or (``both``) as a database row
-        queries = []
-        for n, rows in enumerate(es.query_rows):
-            rows = [int(r) for r in rows]
-            q = embed_perturbed([es.database_files[n][r] for r in rows], [int(offsets[n]) + r for r in rows]) \
-                if rows else np.zeros((0, database[n].shape[1]), np.float32)
-            queries.append(q)
-            clouds += len(rows)
+        offsets = np.concatenate([[0], np.cumsum(lens)]).astype(int)
+        # the clouds to perturb, one load and one embedding a point; a cloud's draw is keyed by its
+        # place in the set's database order, so a query is perturbed alike as a query or (both) as
+        # a database row
+        keys = [offsets[n] + int(r) for n, rows in enumerate(es.query_rows) for r in rows]
         if point.both:
-            database = [embed_perturbed(list(es.database_files[m]), list(range(int(offsets[m]), int(offsets[m + 1]))))
-                        for m in range(len(lens))]
-            clouds += int(offsets[-1])
+            keys += list(range(offsets[-1]))
+        files = [f for run_files in es.database_files for f in run_files]
+        raw = load_clouds(runner.source.root, [files[k] for k in keys], recipe.num_points, progress=False)
+        moved = perturb_clouds(raw, point.perturbation, point.size, seed=point.seed, indices=keys)
+        emb = embed_clouds(model, moved, batch_size=recipe.eval_batch_size, device=runner.device)
+        counts = [len(rows) for rows in es.query_rows]
+        queries = np.split(emb[:sum(counts)], np.cumsum(counts)[:-1])
+        if point.both:
+            database, _ = es.runs_of(emb[sum(counts):])
+        clouds = len(keys)
     result = average_recall(database, queries, es)
     metrics = {"dataset": es.dataset, "evaluation_hash": es.data_hash, "checkpoint": checkpoint,
                "perturbation": point.perturbation, "size": point.size, "both": point.both, "seed": point.seed,

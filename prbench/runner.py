@@ -380,8 +380,6 @@ class Runner:
         desc = embed(model, self.source.root, files, batch_size=int(card.get("eval.batch_size", 16)),
                      device=self.device, progress=self.progress)
         lens = [len(f) for f in es.database_files]
-        offsets = np.concatenate([[0], np.cumsum(lens)])
-        database = [desc[offsets[m]:offsets[m + 1]] for m in range(len(lens))]
         # the queries are rows of their own run's database: same clouds, same descriptors (eval mode)
         if any((rows < 0).any() for rows in es.query_rows):
             qfiles = [f for qf in es.query_files for f in qf]
@@ -389,8 +387,9 @@ class Runner:
                           device=self.device, progress=self.progress)
             qoff = np.concatenate([[0], np.cumsum([len(q) for q in es.query_files])])
             queries = [qdesc[qoff[n]:qoff[n + 1]] for n in range(len(es.query_files))]
+            database = np.split(desc, np.cumsum(lens)[:-1]) if lens else []
         else:
-            queries = [database[n][rows] for n, rows in enumerate(es.query_rows)]
+            database, queries = es.runs_of(desc)
         seconds = time.perf_counter() - t0
         result = average_recall(database, queries, es)
         chance = chance_recall(lens, es, [len(q) for q in queries])

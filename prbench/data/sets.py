@@ -187,6 +187,15 @@ class EvaluationSet:
         return (f"EvaluationSet({self.dataset!r}, {len(self.runs)} runs, "
                 f"{sum(map(len, self.database_files))} database / {self.num_queries} query submaps)")
 
+    def runs_of(self, descriptors: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The descriptors of the database submaps, in order (``(n, D)``, as a run stores them),
+        split per run: the database's, and the queries' (rows of their run's database; a set
+        with separate query files has no query rows to take)."""
+        if any((rows < 0).any() for rows in self.query_rows):
+            raise ValueError(f"{self.dataset}: its queries are separate files, not rows of its database")
+        database = _split(descriptors, np.asarray([len(f) for f in self.database_files]))
+        return database, [database[n][rows] for n, rows in enumerate(self.query_rows)]
+
     @property
     def num_queries(self) -> int:
         return int(self._offsets[-1])
