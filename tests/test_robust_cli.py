@@ -17,6 +17,8 @@ def test_robust_curves_of_stored_runs(synthetic_smoke_root, tmp_path, capsys):
     assert main(["-q", "robust", "--methods", "pn_vlad", *data, *SHORT, "--perturb", "yaw=0,90"]) == 2
     err = capsys.readouterr().err
     assert "has no finished run" in err and "prbench run --methods pn_vlad" in err
+    assert main(["-q", "robust", "--methods", "pn_vlad", *data, "--perturb", "dropout=0,1.5"]) == 2
+    assert "dropout refuses the size 1.5" in capsys.readouterr().err       # before any work
     assert main(["-q", "run", "--methods", "pn_vlad", "--datasets", "oxford", *data, *SHORT]) == 0
     capsys.readouterr()
     args = ["-q", "robust", "--methods", "pn_vlad", *data, *SHORT, "--perturb", "yaw=0,90", "--perturb",

@@ -288,3 +288,20 @@ def describe_pending(source, planned=()) -> str | None:
         text += ("; until it exists no trained run of the store can match (a run's identity holds the "
                  "tree's hash), so each is planned to train, for the steps of the measured tree")
     return text
+
+
+def write_csv(path, rows, columns, extra: dict) -> None:
+    """``rows`` (dicts with ``columns``) and the ``extra`` columns on every row, written atomically;
+    an empty file when there are no rows."""
+    import csv
+    import io
+
+    from ..atomic import atomic_write_text
+
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(columns) + list(extra))
+        w.writeheader()
+        for r in rows:
+            w.writerow({**r, **extra})
+    atomic_write_text(path, buf.getvalue())

@@ -6,7 +6,8 @@ import argparse
 import time
 
 from ._common import (add_data_arguments, add_overrides_argument, add_profile_argument, add_protocol_argument,
-                      add_weights_argument, apply_threads, open_store, parse_weights, resolve_data, resolve_profile)
+                      add_weights_argument, apply_threads, open_store, parse_weights, resolve_data, resolve_profile,
+                      write_csv)
 
 HELP = "robustness curves: recall of stored runs under rotation, noise, dropout, density, occlusion, outliers"
 DESCRIPTION = """Evaluate stored runs (nothing is trained) on an evaluation set whose queries are perturbed,
@@ -62,6 +63,14 @@ def parse_sweeps(items) -> list[tuple[str, list[float]]]:
             values = [float(v) for v in sizes.split(",") if v.strip()]
         except ValueError:
             raise PrbenchError(f"--perturb {item!r}: the sizes must be numbers", hint="e.g. --perturb yaw=0,45,90") from None
+        from ..data.perturb import perturbation
+
+        for v in values:                # a size the perturbation refuses fails now, before any work
+            try:
+                perturbation(name, v)
+            except (TypeError, ValueError) as e:
+                raise PrbenchError(f"--perturb {item!r}: {name} refuses the size {v:g}: {e}",
+                                   hint=f"prbench list perturbations says what each {name} size means") from None
         out.append((name, sorted(set(values))))
     return out
 
@@ -84,7 +93,6 @@ def run(args: argparse.Namespace) -> int:
     from ..robust import Point, resilience, robust_point
     from ..runner import Runner
     from ..store import code_version
-    from .tables import _write_csv
 
     methods = METHODS.resolve_list(args.methods)
     sweeps = parse_sweeps(args.perturb or DEFAULT_SWEEPS)
@@ -157,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
                     tabulate(summary, headers=["method", "dataset", "perturbation", "trained with", "clean AR@1",
                                                "mRR"], tablefmt="github", disable_numparse=True), ""])
     atomic_write_text(out / "robustness.md", md + "\n")
-    _write_csv(out / "robustness.csv", rows, list(rows[0]) if rows else [],
+    write_csv(out / "robustness.csv", rows, list(rows[0]) if rows else [],
                {"profile": prof.name, "code_version": code_version()})
     _figure(curves, out / "figures" / "robustness.png", f"AR@1 under perturbed queries, profile {prof.name}")
     per = seconds / max(1, sum(1 for _, _, pt in points if pt.size != 0))

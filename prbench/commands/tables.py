@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ._common import (add_data_arguments, add_dry_run_argument, add_overrides_argument, add_profile_argument,
                       add_seeds_argument, add_weights_argument, apply_threads, describe_pending, format_plan,
-                      open_store, parse_weights, resolve_data, resolve_profile)
+                      open_store, parse_weights, resolve_data, resolve_profile, write_csv)
 from ..launch import add_launcher_arguments
 
 HELP = "regenerate the SOE-Net paper's tables (Markdown, CSV) and recall@N figures"
@@ -187,8 +187,8 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_text(out / f"{spec.name}.md", md)
         meta = {"profile": profile, "data": data_desc, "code_version": code,
                 **({"given_weights": "; ".join(notes)} if notes else {})}
-        _write_csv(out / f"{spec.name}.csv", rows, list(rows[0]) if rows else [], meta)
-        _write_csv(out / f"{spec.name}.comparisons.csv", pairs, COLUMNS, meta)
+        write_csv(out / f"{spec.name}.csv", rows, list(rows[0]) if rows else [], meta)
+        write_csv(out / f"{spec.name}.comparisons.csv", pairs, COLUMNS, meta)
         print(f"wrote {out / (spec.name + '.md')}, .csv and .comparisons.csv")
         if spec.name in ("baseline", "refinement"):
             for v, exps in per_table[spec.name].items():
@@ -254,26 +254,9 @@ def _write_learning(runner, store, needed, per_table, specs, out, profile, data_
 
     part = "" if {s.name for s in specs} == set(TABLES.names()) else "-" + "-".join(s.name for s in specs)
     atomic_write_text(out / f"learning{part}.md", render_learning(rows, caption))
-    _write_csv(out / f"learning{part}.csv", rows, LEARNING_COLUMNS, {"data": data_desc, "code_version": code})
+    write_csv(out / f"learning{part}.csv", rows, LEARNING_COLUMNS, {"data": data_desc, "code_version": code})
     print(f"wrote {out / f'learning{part}.md'} and .csv")
     if histories:
         path = out / "figures" / f"training_curves{part}.png"
         training_curves_figure(histories, path, f"Training curves, profile {profile}, {data_desc}")
         print(f"wrote {path}")
-
-
-def _write_csv(path, rows, columns, extra: dict) -> None:
-    """``rows`` (dicts with ``columns``) and the ``extra`` columns on every row, written atomically;
-    an empty file when there are no rows."""
-    import csv
-    import io
-
-    from ..atomic import atomic_write_text
-
-    buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(buf, fieldnames=list(columns) + list(extra))
-        w.writeheader()
-        for r in rows:
-            w.writerow({**r, **extra})
-    atomic_write_text(path, buf.getvalue())
