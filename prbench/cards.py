@@ -19,6 +19,7 @@ resolves a card by name. :func:`register_cards` puts card files into a registry 
 from __future__ import annotations
 
 import copy
+import functools
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,11 +63,22 @@ def load_yaml(path: str | Path) -> Any:
     except OSError as e:
         raise CardError(f"cannot read card {path}: {e.strerror or e}") from None
     try:
-        return yaml.safe_load(text)
+        return copy.deepcopy(_parse_yaml(text))
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
         raise CardError(f"{path}{where} is not valid YAML: {getattr(e, 'problem', e)}") from None
+
+
+#: libyaml's parser where PyYAML was built with it (the same documents, 5-10x faster)
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+@functools.lru_cache(maxsize=512)
+def _parse_yaml(text: str) -> Any:
+    """A YAML text parsed once per process (a table's resolution reads the same cards many times),
+    keyed by its content, so an edited file is parsed again; callers get a deep copy."""
+    return yaml.load(text, Loader=_LOADER)
 
 
 def deep_merge(base: Mapping, over: Mapping) -> dict:

@@ -18,8 +18,8 @@ import contextlib
 import contextvars
 import fnmatch
 import importlib
-import inspect
 import re
+import sys
 import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Iterator
@@ -286,8 +286,14 @@ class Registry:
 
 
 def _caller_module() -> str:
-    for frame in inspect.stack()[2:6]:
-        mod = frame.frame.f_globals.get("__name__", "")
+    # frames walked by hand: inspect.stack() reads every frame's source lines (0.7 s of each
+    # process's start-up, registering from deep import stacks)
+    frame = sys._getframe(2)
+    for _ in range(4):
+        if frame is None:
+            break
+        mod = frame.f_globals.get("__name__", "")
         if mod and not mod.startswith("prbench.registry"):
             return mod
+        frame = frame.f_back
     return "unknown"

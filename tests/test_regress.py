@@ -127,9 +127,11 @@ def test_regress_records_passes_and_skips(synthetic_smoke_root, tmp_path, capsys
 REFERENCE = Path(__file__).resolve().parents[1] / "results" / "reference" / "regress.csv"
 
 
-# The sign-swapped loss trains two of the profile's eight epochs (48 steps, the miner's refreshes
-# from epoch 1 included): its ratio after 48 steps is above 1 on every platform measured
-# (results/README.md, "Numbers that hold on every machine"), against 0.97 for NOT TRAINED. A
+# The sign-swapped loss trains one of the profile's eight epochs (24 steps): its ratio is then
+# 1.11-2.62 natively and in the portable mode on a 2-core AMD EPYC and 1.21-2.62 on a simulated
+# platform (MKL_CBWR=COMPATIBLE ATEN_CPU_CAPABILITY=default ONEDNN_MAX_CPU_ISA=AVX2), all seven
+# methods (pnpp_vlad the lowest), against 0.97 for NOT TRAINED; at two epochs the test took 125 s
+# of CI beside the check. A
 # constant loss's weights cannot move however long it trains (its ratio is exactly 1 at any
 # length): one epoch of 4 queries (2 to 4 steps) of two methods shows it. At 192 steps each the two took 213 s
 # and 135 s of CI beside the check. The timeout: loaded cores.
@@ -154,7 +156,7 @@ def test_a_broken_loss_fails_every_built_in_method(loss, synthetic_smoke_root, t
     recorded = sorted(c.method for c in reference.values() if c.kind == "method" and c.source == "built-in")
     assert built_in == recorded, "results/reference/regress.csv lacks a built-in method: prbench regress --update"
     assert all(reference[f"{m}/synth-oxford"].objective_ratio is not None for m in built_in)
-    shorter = ["--set", "train.epochs=2"] if loss.startswith("sign") else \
+    shorter = ["--set", "train.epochs=1"] if loss.startswith("sign") else \
         ["--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=4"]
     # the constant loss on two methods: its weights cannot move in any network (a zero gradient; the
     # optimiser's update of a zero gradient is zero), so its ratio is 1 by construction and the
