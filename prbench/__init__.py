@@ -17,9 +17,11 @@ __version__ = "0.1.0"
 
 # the CPU kernels' numeric platform, set before torch is imported (prbench/numerics.py): with
 # PRBENCH_NUMERICS unset, every x86-64 machine with AVX2 computes a CPU run's bits alike
-from . import numerics as _numerics
+from . import cuda_mode as _cuda_mode, numerics as _numerics
 
 _numerics.pin()
+# cuBLAS's deterministic workspace, read when CUDA starts (prbench/cuda_mode.py)
+_cuda_mode.set_workspace()
 
 _LAZY = {
     "build_model": "prbench.models",

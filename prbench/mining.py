@@ -8,9 +8,16 @@ Two miners, registered in :data:`prbench.catalog.MINERS`:
   iteration ``i`` with ``i % refresh_every == refresh_offset``, descriptors of *all* training
   submaps are recomputed in eval mode into a cache that persists across epochs. While the cache
   exists, each query's negatives are: its current descriptor; its negatives shuffled and the first
-  ``sampled`` taken; a KD-tree (sklearn) on their cached descriptors; the ``hard`` nearest; the
-  remaining slots filled with random negatives not in the hard set. Before the cache exists the
-  negatives are random.
+  ``sampled`` taken; the ``hard`` nearest of them by their cached descriptors (the official code
+  builds a KD-tree over them per query; :func:`hard_negatives` takes the same neighbours from one
+  distance pass and a sort, on the device the cache lives on); the remaining slots filled with
+  random negatives not in the hard set. Before the cache exists the negatives are random.
+
+The nearest ``hard`` are the KD-tree's exactly: squared Euclidean distances summed from the
+float64 differences (the KD-tree's own arithmetic, not the ``|a|² + |b|² − 2a·b`` expansion, whose
+cancellation reorders near neighbours), ties to the earlier candidate
+(``tests/test_mining.py`` against sklearn's ``KDTree`` on random caches; 56-68 ms of KD-tree per
+query at the paper's 4,000 × 256 against a few ms, ``tests/benchmarks/test_bench_mining.py``).
 * ``none`` — random negatives throughout.
 
 A miner holds state (the cache) that a checkpoint saves, so a resumed run mines what an
@@ -28,22 +35,44 @@ from .errors import PrbenchError
 from .catalog import MINERS
 from .specs import resolve_call
 
-__all__ = ["RandomNegatives", "LatentKNNMiner", "build_miner", "hard_negatives"]
+__all__ = ["RandomNegatives", "LatentKNNMiner", "build_miner", "hard_negatives", "nearest_rows",
+           "kdtree_nearest_rows"]
 
 
-def hard_negatives(ts, i: int, query_descriptor: np.ndarray, cache: np.ndarray, sampled: int,
-                   hard: int, rng: np.random.Generator) -> np.ndarray:
+def hard_negatives(ts, i: int, query_descriptor, cache, sampled: int, hard: int,
+                   rng: np.random.Generator) -> np.ndarray:
     """The ``hard`` negatives of query ``i`` nearest to ``query_descriptor`` among ``sampled``
-    random ones (``get_random_hard_negatives``), nearest first."""
-    from sklearn.neighbors import KDTree
-
+    random ones (``get_random_hard_negatives``), nearest first. ``cache``: the descriptors of every
+    training submap, a NumPy array or a torch tensor (on any device: the distances are computed
+    there)."""
     candidates = np.asarray(ts.sample_negatives(i, min(sampled, negative_count(ts, i)), rng), dtype=np.int64)
     if len(candidates) == 0:
         return candidates
-    k = min(hard, len(candidates))
-    tree = KDTree(np.asarray(cache[candidates], dtype=np.float64))
-    _, idx = tree.query(np.asarray(query_descriptor, dtype=np.float64).reshape(1, -1), k=k)
-    return candidates[idx[0]]
+    return candidates[nearest_rows(cache, candidates, query_descriptor, min(hard, len(candidates)))]
+
+
+def nearest_rows(cache, rows: np.ndarray, query, k: int) -> np.ndarray:
+    """Positions in ``rows`` of the ``k`` rows of ``cache`` nearest to ``query``, nearest first,
+    equal distances in ``rows`` order: what ``KDTree(cache[rows]).query(query, k)`` returns,
+    from one pass of float64 squared differences (:func:`kdtree_nearest_rows` is the KD-tree)."""
+    import torch
+
+    c = cache if isinstance(cache, torch.Tensor) else torch.from_numpy(np.asarray(cache))
+    idx = torch.from_numpy(np.asarray(rows, dtype=np.int64)).to(c.device)
+    q = torch.as_tensor(np.asarray(query) if not isinstance(query, torch.Tensor) else query)
+    q = q.to(device=c.device, dtype=torch.float64).reshape(1, -1)
+    d2 = (c.index_select(0, idx).to(torch.float64) - q).square_().sum(1)
+    return torch.sort(d2, stable=True).indices[:k].cpu().numpy()
+
+
+def kdtree_nearest_rows(cache: np.ndarray, rows: np.ndarray, query: np.ndarray, k: int) -> np.ndarray:
+    """The official way (a KD-tree over the candidates' cached descriptors, per query), kept for
+    the tests and the benchmark that hold :func:`nearest_rows` to it."""
+    from sklearn.neighbors import KDTree
+
+    tree = KDTree(np.asarray(cache[rows], dtype=np.float64))
+    _, idx = tree.query(np.asarray(query, dtype=np.float64).reshape(1, -1), k=k)
+    return idx[0]
 
 
 class RandomNegatives:
@@ -92,6 +121,8 @@ class LatentKNNMiner:
         self.sampled = sampled
         self.hard = hard
         self.cache: np.ndarray | None = None
+        self.device = None              # where the distances are computed (the training device)
+        self._device_cache = None       # the cache's copy there, off the CPU
 
     @property
     def active(self) -> bool:
@@ -102,8 +133,24 @@ class LatentKNNMiner:
         """Whether to re-embed the training set after the step of in-epoch ``iteration``."""
         return epoch >= self.start_epoch and iteration % self.refresh_every == self.refresh_offset
 
+    def to(self, device) -> "LatentKNNMiner":
+        """Compute the distances on ``device`` (the engine passes the training device): the cache is
+        copied there once per refresh, not per query."""
+        import torch
+
+        self.device = None if device is None else torch.device(device)
+        self._place()
+        return self
+
+    def _place(self) -> None:
+        import torch
+
+        off_cpu = self.cache is not None and self.device is not None and self.device.type != "cpu"
+        self._device_cache = torch.from_numpy(self.cache).to(self.device) if off_cpu else None
+
     def refresh(self, descriptors: np.ndarray) -> None:
         self.cache = np.ascontiguousarray(descriptors, dtype=np.float32)
+        self._place()
 
     def negatives(self, ts, i: int, query_descriptor: np.ndarray | None, count: int,
                   rng: np.random.Generator) -> np.ndarray | None:
@@ -112,7 +159,8 @@ class LatentKNNMiner:
             return random_negatives(ts, i, count, rng)
         if query_descriptor is None:
             raise ValueError("latent_knn needs the query's current descriptor once the cache exists")
-        hard = hard_negatives(ts, i, query_descriptor, self.cache, self.sampled, min(self.hard, count), rng)
+        cache = self._device_cache if self._device_cache is not None else self.cache
+        hard = hard_negatives(ts, i, query_descriptor, cache, self.sampled, min(self.hard, count), rng)
         # fill from a fresh shuffle of the negatives, skipping the hard ones (get_query_tuple)
         fill = random_negatives(ts, i, count, rng)
         if fill is None:
@@ -130,6 +178,7 @@ class LatentKNNMiner:
     def load_state_dict(self, state: dict) -> None:
         cache = state.get("cache")
         self.cache = None if cache is None else cache.numpy().astype(np.float32, copy=True)
+        self._place()
 
     def __repr__(self) -> str:
         return (f"LatentKNNMiner(start_epoch={self.start_epoch}, refresh_every={self.refresh_every}, "

@@ -146,12 +146,13 @@ def environment(device: str | None = None) -> dict:
         env["torch"] = torch.__version__
         env["threads"] = torch.get_num_threads()
         env["numerics"] = fingerprint()
-        if device and device.startswith("cuda") and torch.cuda.is_available():
-            env["gpu"] = torch.cuda.get_device_name(0)
     if device:
         from .embed import resolve_device
 
-        env["device"] = str(resolve_device(device))     # "auto" says nothing of where it ran
+        dev = resolve_device(device)
+        env["device"] = str(dev)                         # "auto" says nothing of where it ran
+        if dev.type == "cuda":                           # the GPU it ran on, not GPU 0
+            env["gpu"] = torch.cuda.get_device_name(dev)
     return env
 
 
@@ -160,12 +161,15 @@ def execution(device: str | None = None, threads: int | None = None) -> dict:
     the intra-op thread count (the reduction order of every summed kernel follows it: the same
     seed on 1 and 2 threads gives another trajectory, ``tests/test_store.py``) and the numeric
     platform of its kernels (:func:`prbench.numerics.identity_part`: mode, ATen's capability, the
-    kernel probe), on CUDA the GPU model, and the torch version. Part of the run identity, so a run made another way is never
-    reused as the one asked for. ``threads``: the count the command set (torch's now, if None)."""
+    kernel probe) and a float32 matmul precision other than the default, on CUDA the GPU model
+    and :func:`prbench.cuda_mode.record` (the CUDA build, the matmul precision, cuDNN's TF32, the
+    determinism mode), and the torch version. Part of the run identity, so a run made another way
+    is never reused as the one asked for. ``threads``: the count the command set (torch's now, if
+    None)."""
     import torch
 
+    from . import cuda_mode
     from .embed import resolve_device
-
     from .numerics import identity_part
 
     dev = resolve_device(device)
@@ -173,8 +177,10 @@ def execution(device: str | None = None, threads: int | None = None) -> dict:
     if dev.type == "cpu":
         out["threads"] = int(threads) if threads is not None else torch.get_num_threads()
         out["numerics"] = identity_part()
+        out.update(cuda_mode.cpu_record())
     elif dev.type == "cuda":
         out["gpu"] = torch.cuda.get_device_name(dev)
+        out.update(cuda_mode.record(dev))
     return out
 
 
@@ -194,6 +200,12 @@ def describe_execution(ex: dict | None) -> str:
         where += f", numerics {num.get('mode', '?')} (ATen {num.get('aten', '?')}, kernel probe {num.get('probe', '?')})"
     elif ex.get("device") == "cpu":
         where += ", numerics not recorded (older run)"
+    if ex.get("device") == "cuda":
+        from .cuda_mode import describe
+
+        where += describe(ex)
+    elif ex.get("matmul_precision"):
+        where += f", float32 matmul {ex['matmul_precision']}"
     return where
 
 

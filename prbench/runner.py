@@ -52,6 +52,11 @@ class Runner:
         self.continue_shorter = continue_shorter
         self.store = store
         self.device = device
+        if not dry_run:          # a CUDA run's kernels set before its identity records them
+            from . import cuda_mode
+            from .embed import resolve_device
+
+            cuda_mode.configure(resolve_device(device))
         self.progress = progress
         self.checkpoint_minutes = checkpoint_minutes
         if threads is None:

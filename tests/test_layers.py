@@ -14,7 +14,7 @@ ROOT = Path(prbench.__file__).parent
 
 #: docs/code-layout.md, top to bottom: a module may import its own layer and the ones before it
 LAYERS = [
-    ("foundations", {"_moved", "errors", "atomic", "paths", "progress", "_filelock", "_streams", "numerics"}),
+    ("foundations", {"_moved", "errors", "atomic", "paths", "progress", "_filelock", "_streams", "numerics", "cuda_mode"}),
     ("registries", {"registry", "cards", "plugins", "catalog", "specs"}),
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "contracts", "losses", "mining", "weights", "tfbundle", "tfimport"}),

@@ -6,7 +6,8 @@ import pytest
 from fixtures_train import hand_set
 
 from prbench.errors import PrbenchError, UnknownNameError
-from prbench.mining import LatentKNNMiner, RandomNegatives, build_miner, hard_negatives
+from prbench.mining import (LatentKNNMiner, RandomNegatives, build_miner, hard_negatives,
+                            kdtree_nearest_rows, nearest_rows)
 from prbench.catalog import MINERS
 
 # the street of test_tuples: x = 0, 5, 8, 30, 60, 65, 120, 200; negatives of row 0 = {4, 5, 6, 7}
@@ -110,3 +111,59 @@ def test_cache_survives_a_state_dict_round_trip():
     n.load_state_dict(m.state_dict())
     assert n.active and np.array_equal(n.cache, cache())
     assert not LatentKNNMiner().active
+
+
+@pytest.mark.parametrize("n, dim, sampled, k", [(500, 256, 400, 10), (2000, 256, 2000, 10), (300, 16, 50, 2),
+                                                 (60, 8, 60, 60)])
+def test_the_nearest_rows_are_the_kdtrees_on_random_caches(n, dim, sampled, k):
+    """The distance pass and sort pick the KD-tree's neighbours, in its order, on random caches of
+    L2-normalised float32 descriptors (what the networks give), sampled as mining samples them."""
+    rng = np.random.default_rng(n + dim)
+    c = rng.standard_normal((n, dim)).astype(np.float32)
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    for _ in range(20):
+        rows = rng.choice(n, size=sampled, replace=False)
+        q = c[rng.integers(n)] + 0.05 * rng.standard_normal(dim).astype(np.float32)
+        assert nearest_rows(c, rows, q, k).tolist() == kdtree_nearest_rows(c, rows, q, k).tolist()
+
+
+def test_near_neighbours_keep_the_kdtrees_order_where_a_float32_expansion_would_not():
+    """Candidates 1e-4 to 4e-3 from the query (unit descriptors): |a|² + |b|² − 2a·b in float32
+    reorders them (cancellation); the float64 differences keep the KD-tree's order."""
+    rng = np.random.default_rng(0)
+    q = rng.standard_normal(256).astype(np.float32)
+    q /= np.linalg.norm(q)
+    dirs = rng.standard_normal((40, 256))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    c = (q[None] + (np.arange(40, 0, -1) * 1e-4)[:, None] * dirs).astype(np.float32)
+    rows = rng.permutation(40)
+    x = c[rows]
+    expansion = np.argsort((x * x).sum(1) + q @ q - 2 * x @ q, kind="stable")[:10]
+    want = kdtree_nearest_rows(c, rows, q, 10).tolist()
+    assert expansion.tolist() != want                  # the case has teeth
+    assert nearest_rows(c, rows, q, 10).tolist() == want
+
+
+def test_the_nearest_rows_break_ties_by_candidate_order_and_read_a_tensor_cache():
+    import torch
+
+    c = np.array([[1, 0], [0, 1], [1, 0], [-1, 0], [0, 1]], dtype=np.float32)
+    q = np.array([1, 0], dtype=np.float32)
+    assert nearest_rows(c, np.array([4, 2, 0, 1]), q, 3).tolist() == [1, 2, 0]      # rows 2, 0, then 4
+    assert nearest_rows(torch.from_numpy(c), np.array([0, 2, 3]), torch.from_numpy(q), 2).tolist() == [0, 1]
+
+
+def test_the_miner_mines_the_same_off_the_cpu_cache(street):
+    """A miner moved to a device keeps the cache as NumPy (checkpoints) and its copy there; on the
+    CPU it makes none; both pick the same negatives from the same draws."""
+    a, b = LatentKNNMiner(sampled=4, hard=2), LatentKNNMiner(sampled=4, hard=2).to("cpu")
+    a.refresh(cache())
+    b.refresh(cache())
+    assert b._device_cache is None and np.array_equal(a.cache, b.cache)
+    q = np.zeros(2, dtype=np.float32)
+    ra, rb = np.random.default_rng(3), np.random.default_rng(3)
+    assert a.negatives(street, 0, q, 3, ra).tolist() == b.negatives(street, 0, q, 3, rb).tolist()
+    import torch
+    b.device = torch.device("meta")       # a device other than the CPU: the copy is made there
+    b._place()
+    assert b._device_cache is not None and b._device_cache.device.type == "meta"

@@ -36,6 +36,21 @@ def test_chunked_attention_equals_the_plain_formula(chunk):
         torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-11)
 
 
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-12), (torch.float32, 2e-6)])
+def test_sdpa_equals_the_chunked_attention(dtype, tol):
+    """torch's scaled_dot_product_attention at scale 1 (the path on CUDA) against the chunked one,
+    forward and backward, at the unit's shapes (v 4x wider than q and k)."""
+    torch.manual_seed(2)
+    q, k = (torch.randn(3, 300, 8, dtype=dtype, requires_grad=True) for _ in range(2))
+    v = torch.randn(3, 300, 32, dtype=dtype, requires_grad=True)
+    g = torch.randn(3, 300, 32, dtype=dtype)
+    fast, chunked = attention(q, k, v, sdpa=True), attention(q, k, v, 64, sdpa=False)
+    torch.testing.assert_close(fast, chunked, rtol=tol, atol=tol)
+    for a, b in zip(torch.autograd.grad(fast, (q, k, v), g), torch.autograd.grad(chunked, (q, k, v), g)):
+        torch.testing.assert_close(a, b, rtol=10 * tol, atol=10 * tol)
+    assert not torch.equal(attention(q, k, 2 * v, sdpa=True), fast)      # it computes, not a copy
+
+
 def test_self_attention_starts_as_identity_and_is_gamma_times_softmax_g_f_h_plus_input():
     torch.manual_seed(1)
     unit = SelfAttention(16).to(f64)

@@ -162,3 +162,22 @@ def test_a_bad_moving_variance_names_the_card_key():
 
     with pytest.raises(PrbenchError, match="tnet_moving_variance must be one of unbiased, biased, got 'bised'"):
         prbench.build_model("pn_vlad", "smoke", **{"backbone.tnet_moving_variance": "bised"})
+
+
+@pytest.mark.parametrize("per_product", [2, 3, 8])
+def test_the_batched_max_over_points_equals_the_loop_over_clouds(per_product):
+    """The GPU's grouping of clouds into batched products (forced here on the CPU) against the
+    CPU's loop over clouds: the same maxima and rows, ties (duplicated points) to the first row."""
+    from prbench.nn.layers import max_rows
+
+    torch.manual_seed(4)
+    hb = torch.randn(7, 33, 12, dtype=torch.float64)
+    hb[:, 20] = hb[:, 5]                       # a tie in every cloud and channel: row 5 must win
+    w, b = torch.randn(16, 12, dtype=torch.float64), torch.randn(16, dtype=torch.float64)
+    v1, i1 = max_rows(hb, w, b, 1)
+    v2, i2 = max_rows(hb, w, b, per_product)
+    torch.testing.assert_close(v2, v1, rtol=1e-14, atol=1e-14)
+    assert torch.equal(i1, i2)
+    flat = (hb.reshape(-1, 12) @ w.t() + b).view(7, 33, 16)
+    assert torch.equal(i1, flat.argmax(1) + torch.arange(7)[:, None] * 33)
+    assert not (i1 % 33 == 20).any()

@@ -9,8 +9,11 @@ to C/4, ``h = ReLU(conv(X))`` to C (1×1 convs with bias, the ``tf_util`` defaul
 ``chunk × N`` block at a time and recomputing it in the backward pass from the saved row
 log-sum-exp (the flash-attention recurrence in plain matrix products), so memory grows with N,
 not N², at about the cost of the plain formula (:func:`attention_reference`).
-(``torch.nn.functional.scaled_dot_product_attention`` would fall back to the N² math kernel here:
-its memory-efficient CPU kernel needs q, k and v of one width, and v is 4x wider than q, k.)
+On the CPU ``torch.nn.functional.scaled_dot_product_attention`` would fall back to the N² math
+kernel here (its memory-efficient CPU kernel needs q, k and v of one width, and v is 4x wider
+than q, k); on CUDA, where its memory-efficient kernel takes them, :func:`attention` calls it
+with ``scale=1.0`` (the unit has no 1/√d), equal to the chunked path within float32
+(``tests/test_nn_attention.py``, on the CPU; the GPU check compares them on the GPU).
 
 **PCAN's attention map** (``XLechter/PCAN:pcan_cls.py`` ``vlad_forward``): a PointNet++ on the raw
 input xyz with the normalised local features as point features — SA-MSG (256 points by FPS, radii
@@ -82,12 +85,16 @@ class _ChunkedAttention(torch.autograd.Function):
         return dq, dk, dv, None
 
 
-def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, chunk: int | None = None) -> torch.Tensor:
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, chunk: int | None = None,
+              sdpa: bool | None = None) -> torch.Tensor:
     """``softmax(q kᵀ, dim=-1) v`` for ``q, k (B, N, c)`` and ``v (B, N, C)``, memory-bounded.
 
     ``chunk``: query rows per block (default: a ``B × chunk × N`` block of about 2²⁴ scores,
-    64 MB in float32: 341 rows for 12 clouds of 4096 points).
+    64 MB in float32: 341 rows for 12 clouds of 4096 points). ``sdpa``: torch's
+    ``scaled_dot_product_attention`` instead (default: on CUDA; float32 and float64 alike).
     """
+    if sdpa if sdpa is not None else q.is_cuda:
+        return F.scaled_dot_product_attention(q, k, v, scale=1.0)
     b, n = k.shape[0], k.shape[1]
     if chunk is None:
         chunk = max(1, (1 << 24) // max(1, b * n))

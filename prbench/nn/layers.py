@@ -46,7 +46,7 @@ import torch.nn.functional as F
 os.environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
 
 __all__ = [
-    "tf_xavier_uniform_", "normal_", "l2_normalize", "Dense", "BatchNorm", "DenseBN", "dense_bn_relu_max",
+    "tf_xavier_uniform_", "normal_", "l2_normalize", "Dense", "BatchNorm", "DenseBN", "dense_bn_relu_max", "max_rows",
     "relu_l2_normalize", "bn_rows",
 ]
 
@@ -266,16 +266,8 @@ class _DenseBNReLUMax(torch.autograd.Function):
         c_out = weight.shape[0]
         n = h.shape[0] // batch
         ws, bs = weight * sign[:, None], bias * sign
-        value = h.new_empty(batch, c_out)
-        index = torch.empty(batch, c_out, dtype=torch.long, device=h.device)
-        hb = h.view(batch, n, -1)
-        bs = bs[:, None]
-        for s in range(batch):
-            # (C_out, N): the max over the points runs along contiguous memory (much faster on CPU)
-            xt = torch.addmm(bs, ws, hb[s].t())
-            v, i = xt.max(1)
-            value[s] = v * sign
-            index[s] = i + s * n
+        value, index = max_rows(h.view(batch, n, -1), ws, bs)
+        value *= sign
         z = alpha * (value - mean) + beta
         out = z.clamp_min(0)
         ctx.training = training
@@ -311,6 +303,30 @@ class _DenseBNReLUMax(torch.autograd.Function):
         if d_h is not None:
             d_h.index_add_(0, index.flatten(), (sparse[..., None] * weight[None]).view(-1, c_in))
         return d_h, d_weight, d_bias, d_gamma, d_beta, None, None, None
+
+
+def max_rows(hb: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, clouds_per_product: int | None = None):
+    """Per cloud and channel, the max over the points of ``hb[s] Wᵀ + b`` and the flat row
+    (``s·N + n``) where it is, first on ties: ``(B, C_out)`` values and indices.
+
+    ``clouds_per_product``: clouds in one batched product (default: one at a time on a CPU, where
+    each ``(C_out, N)`` product stays in cache and the max runs along contiguous memory; blocks of
+    about 2²⁶ values on a GPU, where a loop over the clouds is B kernel launches)."""
+    batch, n, _ = hb.shape
+    c_out = weight.shape[0]
+    if clouds_per_product is None:
+        clouds_per_product = max(1, (1 << 26) // max(1, c_out * n)) if hb.is_cuda else 1
+    value = hb.new_empty(batch, c_out)
+    index = torch.empty(batch, c_out, dtype=torch.long, device=hb.device)
+    for s in range(0, batch, clouds_per_product):
+        e = min(s + clouds_per_product, batch)
+        if e - s == 1:
+            xt = torch.addmm(bias[:, None], weight, hb[s].t())[None]
+        else:
+            xt = torch.baddbmm(bias[None, :, None], weight.expand(e - s, -1, -1), hb[s:e].transpose(1, 2))
+        value[s:e], i = xt.max(2)
+        index[s:e] = i + torch.arange(s, e, device=hb.device)[:, None] * n
+    return value, index
 
 
 def dense_bn_relu_max(h: torch.Tensor, layer: DenseBN, batch: int) -> torch.Tensor:

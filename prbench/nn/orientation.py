@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from ..errors import PrbenchError
 from ..catalog import BLOCKS
 from .layers import DenseBN, relu_l2_normalize
-from .pointnet2 import gather_rows
+from .pointnet2 import gather_rows, pairs_per_block
 
 __all__ = [
     "octant_nearest", "s8n_select", "stacked_8_neighbourhood", "s8n_reference",
@@ -65,8 +65,9 @@ def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int | None = Non
 
     ``xyz (B, N, 3)`` -> ``(B, N, 8)`` int64: ``(bits(d²) << 31) | j`` of the nearest ``j``
     (lowest ``j`` on equal distances), or :data:`EMPTY`. Computed in float32. ``chunk``: query
-    points per block (default: about 2²² candidate pairs per block, 1024 queries at N = 4096;
-    fewer, larger operations, which matters on a busy CPU).
+    points per block (default: about 2²² candidate pairs per block on a CPU, 1024 queries at
+    N = 4096, fewer, larger operations, which matters on a busy CPU; 2²⁶ on a GPU,
+    :func:`~prbench.nn.pointnet2.pairs_per_block`).
     """
     if xyz.dim() != 3 or xyz.shape[-1] != 3:
         raise PrbenchError(f"S8N expects points of shape (B, N, 3), got {tuple(xyz.shape)}")
@@ -74,7 +75,7 @@ def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int | None = Non
     if n >= (1 << _INDEX_BITS):
         raise PrbenchError(f"S8N supports clouds of fewer than 2^31 points, got {n}")
     if chunk is None:
-        chunk = max(64, (1 << 22) // max(1, n))
+        chunk = max(64, pairs_per_block(xyz.device) // max(1, n))
     pts = xyz.detach().to(torch.float32)
     r2 = _r2_bits(max_radius)
     # a point farther than this in x has fl(dx²) > r², so fl(d²) > r² (see the module docstring)
@@ -88,9 +89,11 @@ def octant_nearest(xyz: torch.Tensor, max_radius: float, chunk: int | None = Non
         lo_all = torch.searchsorted(xs, xs - reach, side="left")
         hi_all = torch.searchsorted(xs, xs + reach, side="right")
         best_rows = torch.empty(n, 8, dtype=torch.int64, device=xyz.device)
-        for s in range(0, n, chunk):
+        starts = list(range(0, n, chunk))
+        # every block's x-slab bounds in one transfer (one host sync per cloud, not two per block)
+        bounds = torch.stack([lo_all[starts], hi_all[[min(s + chunk, n) - 1 for s in starts]]], 1).tolist()
+        for s, (lo, hi) in zip(starts, bounds):
             e = min(s + chunk, n)
-            lo, hi = int(lo_all[s]), int(hi_all[e - 1])
             dx = x[None, lo:hi] - x[s:e, None]
             dy = y[None, lo:hi] - y[s:e, None]
             dz = z[None, lo:hi] - z[s:e, None]

@@ -35,7 +35,7 @@ from ..catalog import BLOCKS
 from .layers import BN_DECAY_AT_STEP0, DenseBN, relu_l2_normalize
 
 __all__ = [
-    "farthest_point_sample", "ball_query", "three_interpolate", "gather_rows",
+    "farthest_point_sample", "ball_query", "three_interpolate", "gather_rows", "pairs_per_block",
     "SetAbstraction", "SetAbstractionMSG", "FeaturePropagation", "PointNet2Backbone",
 ]
 
@@ -60,6 +60,14 @@ def gather_rows(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     offset = (torch.arange(b, device=index.device) * n).view(b, *([1] * (index.dim() - 1)))
     flat = (index + offset).reshape(-1)
     return values.reshape(b * n, c).index_select(0, flat).view(*index.shape, c)
+
+
+def pairs_per_block(device: torch.device) -> int:
+    """Candidate pairs per block of the chunked neighbour searches: sized for a CPU's caches
+    (2²², 16 MB of float32 distances), 16x more on a GPU, where each block is a few kernel
+    launches and larger blocks keep it busy. Blocks split query rows only, so the result is the
+    same whatever the size."""
+    return 1 << (26 if torch.device(device).type == "cuda" else 22)
 
 
 @contextlib.contextmanager
@@ -110,7 +118,7 @@ def _fps(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
 
 @torch.no_grad()
 def ball_query(xyz: torch.Tensor, new_xyz: torch.Tensor, radius: float, nsample: int,
-               chunk: int = 1 << 22) -> torch.Tensor:
+               chunk: int | None = None) -> torch.Tensor:
     """The first ``nsample`` point indices with ``d < radius`` of each centroid (TF
     ``query_ball_point``), padded with the first one; ``(B, N, 3)``, ``(B, S, 3)`` -> ``(B, S, nsample)``.
     A centroid with no point in its ball (never for centroids taken from the cloud) gets index 0."""
@@ -120,7 +128,7 @@ def ball_query(xyz: torch.Tensor, new_xyz: torch.Tensor, radius: float, nsample:
     r = torch.tensor(radius, dtype=xyz.dtype)
     order = torch.arange(n, device=xyz.device)
     k = min(nsample, n)
-    step = max(1, chunk // max(1, b * n))
+    step = max(1, (chunk or pairs_per_block(xyz.device)) // max(1, b * n))
     for s0 in range(0, s, step):
         d = torch.sqrt(_sq_dist(new_xyz[:, s0:s0 + step], xyz))          # (B, s, N)
         key = torch.where(d < r, order, n)
@@ -147,13 +155,13 @@ def _nearest3(xyz1: torch.Tensor, xyz2: torch.Tensor, k: int):
 
 
 def three_interpolate(xyz1: torch.Tensor, xyz2: torch.Tensor, points2: torch.Tensor,
-                      chunk: int = 1 << 22) -> torch.Tensor:
+                      chunk: int | None = None) -> torch.Tensor:
     """Inverse squared-distance interpolation of ``points2 (B, S, C)`` known at ``xyz2 (B, S, 3)``
     onto ``xyz1 (B, N, 3)`` from the 3 nearest (TF ``three_nn`` + ``three_interpolate``)."""
     b, n, _ = xyz1.shape
     s = xyz2.shape[1]
     k = min(3, s)
-    step = max(1, chunk // max(1, b * s))
+    step = max(1, (chunk or pairs_per_block(xyz1.device)) // max(1, b * s))
     parts = []
     for n0 in range(0, n, step):
         with torch.no_grad():

@@ -13,14 +13,23 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from .. import cuda_mode
 from ..embed import resolve_device
+from ..errors import PrbenchError
 
 
 log = logging.getLogger("prbench.train")
 
 
 class _Dist:
-    """The process group, when there is one (torchrun, or initialised by the caller)."""
+    """The process group, when there is one (torchrun, or initialised by the caller).
+
+    On CUDA each rank is bound to its GPU, ``cuda:LOCAL_RANK``, before the group exists
+    (``torch.cuda.set_device`` and ``init_process_group(device_id=...)``): the object collectives
+    (the checkpoints' and mining refreshes' gathers) put their tensors on the current device, which
+    torch leaves at ``cuda:0`` on every rank unless the caller sets it. Under torchrun (``WORLD_SIZE``
+    > 1: every rank has the same command line) an explicit ``cuda:N`` is refused: it would put every
+    rank on GPU N."""
 
     def __init__(self, device_pref: Any) -> None:
         import torch.distributed as dist
@@ -30,7 +39,13 @@ class _Dist:
         env_world = int(os.environ.get("WORLD_SIZE", "1"))
         if dist.is_available() and not dist.is_initialized() and env_world > 1:
             cuda = torch.cuda.is_available() and str(device_pref or "auto") != "cpu"
-            dist.init_process_group("nccl" if cuda else "gloo")
+            _refuse_one_gpu_for_all(device_pref, env_world)
+            backend = process_backend(cuda)
+            if cuda:
+                local = bind_local_gpu(int(os.environ.get("LOCAL_RANK", "0")))
+                dist.init_process_group(backend, **({"device_id": local} if backend == "nccl" else {}))
+            else:
+                dist.init_process_group(backend)
             self.owns = True
         self.enabled = dist.is_available() and dist.is_initialized()
         self.world = dist.get_world_size() if self.enabled else 1
@@ -38,9 +53,15 @@ class _Dist:
         self.local_rank = int(os.environ.get("LOCAL_RANK", self.rank)) if self.enabled else 0
 
     def device(self, pref: Any) -> torch.device:
+        """The rank's device: ``cuda:LOCAL_RANK`` for ``cuda``/``auto``; an explicit ``cuda:N`` only
+        in a group the caller made (each rank names its own), and made current there too."""
         dev = resolve_device(pref)
-        if self.enabled and dev.type == "cuda" and dev.index is None:
-            dev = torch.device("cuda", self.local_rank % torch.cuda.device_count())
+        if self.enabled and dev.type == "cuda":
+            if dev.index is None:
+                dev = torch.device("cuda", self.local_rank % torch.cuda.device_count())
+            if torch.cuda.current_device() != dev.index:    # a group the caller made, unbound
+                torch.cuda.set_device(dev)
+        cuda_mode.configure(dev)      # deterministic kernels, TF32 off (a no-op on the CPU)
         return dev
 
     def wrap(self, model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
@@ -50,6 +71,8 @@ class _Dist:
         if not self.enabled:
             return model
         from torch.nn.parallel import DistributedDataParallel as DDP
+
+        refuse_sync_batchnorm(model)
 
         ids = [device.index] if device.type == "cuda" else None
         return DDP(model, device_ids=ids, broadcast_buffers=False)
@@ -97,6 +120,48 @@ class _Dist:
     def close(self) -> None:
         if self.owns and self.dist.is_initialized():
             self.dist.destroy_process_group()
+
+
+#: the process group's backend, where the default (NCCL on CUDA, gloo on the CPU) is not wanted:
+#: gloo lets two ranks share one GPU (the GPU check's two-rank run), which NCCL refuses
+BACKEND_ENV = "PRBENCH_DIST_BACKEND"
+
+
+def process_backend(cuda: bool) -> str:
+    raw = os.environ.get(BACKEND_ENV, "").strip().lower()
+    if not raw:
+        return "nccl" if cuda else "gloo"
+    if raw not in ("nccl", "gloo") or (raw == "nccl" and not cuda):
+        raise PrbenchError(f"{BACKEND_ENV}={raw!r} is not a backend for a {'CUDA' if cuda else 'CPU'} run",
+                           hint="gloo (CPU or CUDA), nccl (CUDA only), or unset it")
+    return raw
+
+
+def bind_local_gpu(local_rank: int) -> torch.device:
+    """``cuda:local_rank`` (modulo the GPUs present), made the current device of this process."""
+    dev = torch.device("cuda", local_rank % torch.cuda.device_count())
+    torch.cuda.set_device(dev)
+    return dev
+
+
+def _refuse_one_gpu_for_all(device_pref: Any, world: int) -> None:
+    dev = str(device_pref or "auto")
+    if world > 1 and dev.startswith("cuda:"):
+        raise PrbenchError(f"--device {dev} with {world} ranks would put every rank on GPU {dev[5:]}",
+                           hint="pass --device cuda (or auto): rank r takes cuda:LOCAL_RANK; to choose the "
+                                "GPUs, set CUDA_VISIBLE_DEVICES for torchrun")
+
+
+def refuse_sync_batchnorm(model: torch.nn.Module) -> None:
+    """prbench keeps the one-GPU recipe's per-rank batch norm under DDP (each rank normalises its
+    own clouds, rank 0's running statistics broadcast): a model converted to ``SyncBatchNorm``
+    would normalise over every rank's clouds, another recipe under the same card."""
+    synced = [n for n, m in model.named_modules() if isinstance(m, torch.nn.SyncBatchNorm)]
+    if synced:
+        raise PrbenchError(f"the model has SyncBatchNorm layers ({', '.join(synced[:3])}"
+                           f"{', ...' if len(synced) > 3 else ''}); prbench trains with per-rank batch norm, "
+                           "as the one-GPU recipes", hint="do not convert the model with "
+                           "torch.nn.SyncBatchNorm.convert_sync_batchnorm (docs/training.md, 'Devices')")
 
 
 # -- signals and processes -------------------------------------------------------------------------

@@ -64,7 +64,7 @@ class _Engine:
         self.device = self.dist.device(device)
         self.rank0 = self.dist.rank == 0
         self.loss_fn, self.loss_record = build_run_loss(card, loss)
-        self.miner, self.miner_record = build_card_miner(card, miner)
+        self.miner, self.miner_record = build_card_miner(card, miner, self.device)
         self.card_hash = stable_hash(card.data, length=16)
         self.data_hash = str(getattr(training_set, "data_hash", ""))
         if len(training_set) < self.recipe.queries_per_batch * self.dist.world:

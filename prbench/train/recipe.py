@@ -185,13 +185,18 @@ def same_loss(stored: dict | None, record: dict) -> bool:
     return key(stored) == key(record)
 
 
-def build_card_miner(card: Card, spec: Any = None) -> tuple[Any, dict]:
+def build_card_miner(card: Card, spec: Any = None, device: Any = None) -> tuple[Any, dict]:
     """The miner :func:`miner_spec` names (or ``spec``, resolved once before), built, and its
-    record (checkpoints, history.json)."""
+    record (checkpoints, history.json); a miner with a ``to`` method is moved to ``device`` (the
+    training device: its distances are computed there)."""
     spec = spec if spec is not None else miner_spec(card)
     if isinstance(spec, CallSpec):
-        return MINERS.build(spec.name, **_given(spec)), spec.record()
-    return build_miner(spec), {"name": None, "object": f"{type(spec).__module__}.{type(spec).__qualname__}"}
+        built, record = MINERS.build(spec.name, **_given(spec)), spec.record()
+    else:
+        built, record = build_miner(spec), {"name": None, "object": f"{type(spec).__module__}.{type(spec).__qualname__}"}
+    if device is not None and callable(getattr(built, "to", None)):
+        built.to(device)
+    return built, record
 
 
 def check_card(card: Card, loss: CallSpec | None = None, miner: Any = None, recipe: Recipe | None = None) -> Recipe:
