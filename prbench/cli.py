@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "import": "import_weights",
     "export": "export_weights",
     "plugin": "plugin",
+    "gpu-check": "gpucheck",
 }
 
 log = logging.getLogger("prbench")

@@ -1,8 +1,8 @@
 """The process group on GPUs, observed on the CPU: each rank bound to ``cuda:LOCAL_RANK`` before
 the group exists, an explicit ``cuda:N`` refused under torchrun, per-rank batch norm kept (a
 model converted to SyncBatchNorm refused). torch's CUDA and distributed calls are replaced by
-recorders, so the order of the calls is what is checked; the two-rank gloo run itself is
-``tests/test_train_engine.py::test_two_process_gloo_ddp_via_torchrun``."""
+recorders, so the order of the calls is what is checked; the two-rank gloo run itself is the GPU
+check's DDP section, run in its dry mode by ``tests/test_gpucheck.py``."""
 
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ LAYERS = [
     ("data", {"data"}),
     ("networks and losses", {"nn", "models", "contracts", "losses", "mining", "weights", "tfbundle", "tfimport"}),
     ("training and evaluation", {"train", "embed", "outcomes", "evaluate", "intervals"}),
-    ("experiments", {"store", "provenance", "experiment", "estimates", "baselines", "runner", "robust", "tables", "comparisons", "figures", "regress", "launch", "_slurm", "_jobs"}),
+    ("experiments", {"store", "provenance", "experiment", "estimates", "baselines", "runner", "robust", "tables", "comparisons", "figures", "regress", "launch", "_slurm", "_jobs", "gpucheck"}),
     ("command line", {"cli", "commands"}),
 ]
 

@@ -246,21 +246,6 @@ def test_ctrl_c_through_a_pipe_whose_reader_is_gone_keeps_the_work_and_exits_130
     assert not state["complete"] and state["step"] >= 1
 
 
-def test_two_process_gloo_ddp_via_torchrun(synthetic_smoke_root, tmp_path):
-    torchrun = Path(sys.executable).with_name("torchrun")
-    out = tmp_path / "ddp"
-    cmd = [str(torchrun), "--standalone", "--nproc_per_node", "2", "-m", "prbench.cli",
-           *_train_args(synthetic_smoke_root, out, "--set", "train.epochs=2")]
-    res = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    path, state = latest_checkpoint(out / "checkpoints")
-    assert state["complete"] and state["world_size"] == 2 and len(state["rng"]) == 2
-    digests = state["replica_digests"]
-    assert len(digests) == 2 and digests[0] == digests[1]
-    # each rank takes every other batch: half the steps of one process (24 queries, B_q = 2)
-    assert [h["steps"] + h["skipped_batches"] for h in state["history"]] == [6, 6]
-
-
 def test_cli_resolves_every_name_before_work(capsys):
     from prbench.cli import main
 

@@ -37,7 +37,9 @@ class _Dist:
         self.dist = dist
         self.owns = False
         env_world = int(os.environ.get("WORLD_SIZE", "1"))
-        if dist.is_available() and not dist.is_initialized() and env_world > 1:
+        # one rank makes a group only when a backend is asked for (the GPU check's one-rank NCCL run)
+        asked = env_world == 1 and BACKEND_ENV in os.environ and "LOCAL_RANK" in os.environ
+        if dist.is_available() and not dist.is_initialized() and (env_world > 1 or asked):
             cuda = torch.cuda.is_available() and str(device_pref or "auto") != "cpu"
             _refuse_one_gpu_for_all(device_pref, env_world)
             backend = process_backend(cuda)

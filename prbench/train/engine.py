@@ -77,7 +77,7 @@ class _Engine:
         reference to the group; freed last, the group's destructor runs inside the reducer's
         deallocation, which keeps the GIL while it joins gloo's worker threads, and a worker still
         freeing a finished allreduce's tensors needs the GIL: a deadlock (about one run in two of
-        ``tests/test_train_engine.py::test_two_process_gloo_ddp_via_torchrun`` hung at exit).
+        the two-rank torchrun of ``tests/test_gpucheck.py`` hung at exit).
         Freed first, the group survives it, and ``destroy_process_group`` then frees the group."""
         import gc
 
