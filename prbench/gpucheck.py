@@ -7,8 +7,9 @@ Sections, each timed, each a table of the report:
 * **machine**: torch and its CUDA build, the GPU, the CUDA mode (deterministic kernels, TF32) and
   the execution record a run would get (:func:`prbench.provenance.execution`);
 * **steps**: per method at the paper profile, one training step on random clouds of the card's
-  batch (B_q tuples of 1 + P + N + 1 clouds): the median step time after a warm-up, the peak
-  memory, and the embedding rate (clouds/s at the card's evaluation batch);
+  batch (B_q tuples of 1 + P + N + 1 clouds): the median step time after a warm-up, in the
+  deterministic CUDA mode and without it (its cost), the peak memory, and the embedding rate
+  (clouds/s at the card's evaluation batch);
 * **cpu-vs-device**: per method at the smoke profile, 20 steps in float64 from the same weights on
   the same batches, on the CPU and on the device: the largest weight difference (float64 CUDA
   kernels sum in other orders than the CPU's, about 1e-12 to 1e-9 after 20 steps; a bug is a
@@ -141,23 +142,37 @@ def section_steps(device, methods: Sequence[str], profile: str, steps: int) -> S
     from .embed import eval_mode
     from .train.recipe import Recipe
 
+    cuda = device.type == "cuda"
     s = Section("steps", f"Training step and embedding, {profile} profile",
-                ["method", "clouds/step", "points", "step (ms, median)", "peak memory (MiB)", "embedding (clouds/s)"])
-    for m in methods:
-        card = _card(m, profile)
-        r = Recipe.from_card(card)
-        model = _model(card, device)
-        n = _batch_size(card)
-        batches = [random_clouds(n, r.num_points, seed=i) for i in range(steps + 1)]
-        if device.type == "cuda":
-            torch.cuda.reset_peak_memory_stats(device)
+                ["method", "clouds/step", "points", "step (ms, median)", "step, nondeterministic kernels (ms)",
+                 "peak memory (MiB)", "embedding (clouds/s)"])
+
+    def median_step(card, model, batches) -> float:
         times = []
         for b in batches:                    # the first is the warm-up
             t0 = time.perf_counter()
             _steps(card, model, device, [b])
             _sync(device)
             times.append(time.perf_counter() - t0)
-        peak = torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else float("nan")
+        return statistics.median(times[1:]) * 1e3
+
+    for m in methods:
+        card = _card(m, profile)
+        r = Recipe.from_card(card)
+        model = _model(card, device)
+        n = _batch_size(card)
+        batches = [random_clouds(n, r.num_points, seed=i) for i in range(steps + 1)]
+        if cuda:
+            torch.cuda.reset_peak_memory_stats(device)
+        step_ms = median_step(card, model, batches)
+        peak = torch.cuda.max_memory_allocated(device) / 2**20 if cuda else float("nan")
+        fast_ms = "–"
+        if cuda and torch.are_deterministic_algorithms_enabled():     # the deterministic mode's cost
+            torch.use_deterministic_algorithms(False)
+            try:
+                fast_ms = f"{median_step(card, model, batches):.1f}"
+            finally:
+                torch.use_deterministic_algorithms(True)
         clouds = random_clouds(r.eval_batch_size, r.num_points, seed=99).to(device)
         with eval_mode(model):
             model(clouds)
@@ -167,8 +182,8 @@ def section_steps(device, methods: Sequence[str], profile: str, steps: int) -> S
                 model(clouds)
             _sync(device)
         rate = r.eval_batch_size * max(1, steps) / (time.perf_counter() - t0)
-        s.rows.append([m, n, r.num_points, f"{statistics.median(times[1:]) * 1e3:.1f}",
-                       "–" if peak != peak else f"{peak:.0f}", f"{rate:.0f}"])
+        s.rows.append([m, n, r.num_points, f"{step_ms:.1f}", fast_ms, "–" if peak != peak else f"{peak:.0f}",
+                       f"{rate:.0f}"])
     return s
 
 
@@ -272,7 +287,7 @@ def section_ddp(device, data_root: Path, work: Path) -> Section:
     gpu = device.type == "cuda"
     for ranks, backend in ((1, "nccl" if gpu else "gloo"), (2, "gloo")):
         out = work / f"ddp-{ranks}"
-        env = dict(os.environ, PRBENCH_NO_PROGRESS="1", OMP_NUM_THREADS="1", PRBENCH_DIST_BACKEND=backend)
+        env = dict(os.environ, OMP_NUM_THREADS="1", PRBENCH_DIST_BACKEND=backend)   # -q: no bars
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
         cmd = [*torchrun, "--nproc_per_node", str(ranks), "-m", "prbench.cli", "-q", "train", "--method", "pn_vlad",
                "--profile", "smoke", "--synthetic", "--data-root", str(data_root), "--out", str(out),

@@ -110,8 +110,11 @@ def test_runs_with_different_thread_counts_are_different_runs_and_retrain_sets_o
     two threads against 33.48 on one), so it is part of the run identity: the second command
     trains its own run instead of reusing the first as its result."""
     results = tmp_path / "res"
+    # a short schedule: the test is about identities, not training (three runs of it; 29 s of CI at
+    # the smoke profile's whole schedule)
     common = ["-q", "run", "--methods", "pn_vlad", "--datasets", "oxford", "--synthetic", "--data-root",
-              str(synthetic_smoke_root), "--profile", "smoke", "--results", str(results)]
+              str(synthetic_smoke_root), "--profile", "smoke", "--results", str(results),
+              "--set", "train.epochs=1", "--set", "train.max_queries_per_epoch=8"]
     assert main([*common, "--threads", "1"]) == 0
     assert main([*common, "--threads", "2"]) == 0
     runs = {json.loads((d / "run.json").read_text())["identity"]["execution"]["threads"]: d for d in _run_dirs(results)}
