@@ -33,6 +33,55 @@ def test_a_sector_removes_the_points_of_its_azimuth_range_and_no_others():
     assert len(out) == len(pts)
 
 
+class _Draws:
+    """A generator whose ``uniform`` gives chosen values (the perturbation's first draw), the rest
+    from a real one."""
+
+    def __init__(self, *uniform):
+        self._u, self._rng = list(uniform), np.random.default_rng(0)
+
+    def uniform(self, *a, **k):
+        return self._u.pop(0)
+
+    def __getattr__(self, name):
+        return getattr(self._rng, name)
+
+
+def test_a_block_removes_the_points_of_its_square_at_every_height_and_no_others():
+    g = np.linspace(-0.95, 0.95, 20)
+    pts = np.array([(x, y, z) for x in g for y in g for z in (-0.3, 0.4)], np.float32)   # a lattice
+    rng = np.random.default_rng(9)
+    centre = pts[np.random.default_rng(9).integers(len(pts)), :2]      # the draw it makes first
+    out = perturbation("block", 0.41)(pts, rng)
+    gone = (np.abs(pts[:, :2] - centre) <= 0.205).all(axis=1)
+    assert 2 <= gone.sum() <= 50 and (pts[gone, 2] == -0.3).any() and (pts[gone, 2] == 0.4).any()
+    assert {tuple(p) for p in out} == {tuple(p) for p in pts[~gone]} and len(out) == len(pts)
+    with pytest.raises(ValueError, match="block takes a side >= 0"):
+        perturbation("block", -1)
+
+
+def test_a_moved_window_keeps_what_it_still_covers_then_normalises_again():
+    """Moved by 0.5 along +x (the direction drawn: 0 rad), a window over x in [-1, 1] keeps the
+    points with x >= -0.5 and nothing else; the cloud is then centred and scaled to mean radius
+    0.5 again, so its points are those points moved and scaled alike."""
+    pts = _cloud(2000, 3)
+    pts[:2, :2] = [[-1, -1], [1, 1]]                                   # the window: [-1, 1]^2
+    out = perturbation("window", 0.5)(pts, _Draws(0.0))
+    kept = pts[pts[:, 0] >= -0.5]
+    assert len({tuple(p) for p in out}) == len(kept) and len(out) == len(pts)
+    np.testing.assert_allclose(out.mean(axis=0), 0, atol=1e-6)
+    assert abs(np.sqrt((out.astype(np.float64) ** 2).sum(axis=1)).mean() - 0.5) < 1e-6
+    # an affine image of the kept points: one positive scale on every axis, then a shift
+    k = np.unique(kept, axis=0).astype(np.float64)
+    o = np.unique(out, axis=0).astype(np.float64)
+    scale = np.ptp(o[:, 0]) / np.ptp(k[:, 0])
+    back = (o - o.mean(axis=0)) / scale + k.mean(axis=0)
+    np.testing.assert_allclose(back, k, atol=1e-5)
+    # moved the other way (pi rad: x by -0.5, y by sin(pi) * 0.5 = 6e-17), it keeps x <= 0.5
+    out = perturbation("window", 0.5)(pts, _Draws(np.pi))
+    assert len({tuple(p) for p in out}) == int(((pts[:, 0] <= 0.5) & (pts[:, 1] > -1)).sum())
+
+
 def test_dropout_keeps_the_expected_share_and_the_count():
     pts = _cloud()
     out = perturbation("dropout", 0.25)(pts, np.random.default_rng(1))

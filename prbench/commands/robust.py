@@ -9,7 +9,7 @@ from ._common import (add_data_arguments, add_overrides_argument, add_profile_ar
                       add_weights_argument, apply_threads, open_store, parse_weights, resolve_data, resolve_profile,
                       write_csv)
 
-HELP = "robustness curves: recall of stored runs under rotation, noise, dropout, density, occlusion, outliers"
+HELP = "robustness curves: recall of stored runs under rotation, noise, dropout, density, occlusion, a moved window, outliers"
 DESCRIPTION = """Evaluate stored runs (nothing is trained) on an evaluation set whose queries are perturbed,
 one point per size: AR@1 and AR@1% with their 95 % bootstrap intervals, the paired difference
 from the clean evaluation, and per curve the resilience ratio mRR (mean perturbed / clean AR@1,
@@ -18,7 +18,9 @@ stored in its run folder: a sweep resumes, and a second call computes nothing.
 
 perturbations (prbench list perturbations; sizes in the stored clouds' units, about 10 m a unit
 for Oxford's 20 m submaps): yaw (degrees), yaw_uniform (±degrees), jitter (sigma), dropout
-(fraction), density (points kept), sector (degrees of azimuth removed), outliers (count).
+(fraction), density (points kept), sector (degrees of azimuth removed), block (side of a square
+removed at every height), window (shift of the crop window before the centring and scaling),
+outliers (count).
 
 examples:
   prbench run --methods pn_vlad,soe --datasets oxford --synthetic --profile smoke    # the runs first

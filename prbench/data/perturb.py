@@ -7,8 +7,8 @@ of 0.5, within [-1, 1]^3) to another of the same N, drawing only from ``rng``. S
 identity for every built-in (``identity(size)`` says so), so a zero-size point of a curve is the
 clean evaluation itself.
 
-Where points are taken away (dropout, density, an azimuth sector), the cloud is filled back to N
-with duplicates of randomly chosen remaining points, as the benchmark's preparation fills a
+Where points are taken away (dropout, density, an azimuth sector, a block, what a moved crop window
+leaves out), the cloud is filled back to N with duplicates of randomly chosen remaining points, as the benchmark's preparation fills a
 submap short of 4,096 points with duplicates of its raw points. Sizes are in the stored clouds'
 normalised units (about 10 m a unit for Oxford's 20 m submaps, 12.5 m for the in-house 25 m ones:
 a jitter σ of 0.005 is about 5 cm).
@@ -22,7 +22,7 @@ import numpy as np
 
 from ..catalog import PERTURBATIONS
 
-__all__ = ["perturbation", "perturb_clouds", "cloud_rng", "refill"]
+__all__ = ["perturbation", "perturb_clouds", "cloud_rng", "refill", "renormalise"]
 
 
 def cloud_rng(seed: int, name: str, size: float, index: int) -> np.random.Generator:
@@ -120,6 +120,62 @@ def sector(degrees: float):
         azimuth = np.degrees(np.arctan2(points[:, 1], points[:, 0])) % 360.0
         inside = ((azimuth - start) % 360.0) < degrees
         return refill(points, ~inside, rng)
+
+    return perturb
+
+
+@PERTURBATIONS.register("block")
+def block(side: float):
+    """The points of one vertical square prism of side ``side`` (all heights; its centre a random
+    point of the cloud, so it always hides something) taken away, as a parked vehicle or a
+    hedge hiding a patch of the scene; filled back with duplicates."""
+    if side < 0:
+        raise ValueError(f"block takes a side >= 0, got {side}")
+
+    def perturb(points, rng):
+        if side == 0:
+            return points.copy()
+        centre = points[rng.integers(len(points)), :2].astype(np.float64)
+        inside = (np.abs(points[:, :2] - centre) <= side / 2).all(axis=1)
+        return refill(points, ~inside, rng)
+
+    return perturb
+
+
+def renormalise(points: np.ndarray) -> np.ndarray:
+    """The benchmark's last preparation step again (centred at the centroid, scaled to a mean
+    radius of 0.5); a point that falls outside [-1, 1]^3 replaced by a random one inside, as the
+    preparation replaces its outliers with raw points that fit."""
+    p = points.astype(np.float64)
+    rel = p - p.mean(axis=0)
+    rel *= 0.5 / max(float(np.sqrt((rel * rel).sum(axis=1)).mean()), 1e-12)
+    inside = (np.abs(rel) <= 1.0).all(axis=1)
+    if not inside.all() and inside.any():
+        rel[~inside] = rel[inside][np.linspace(0, inside.sum() - 1, (~inside).sum()).astype(int)]
+    return rel.astype(np.float32)
+
+
+@PERTURBATIONS.register("window")
+def window(shift: float):
+    """The submap's crop window moved by ``shift`` (stored units) in a random horizontal direction,
+    before the benchmark's centring and scaling (a plain translation is undone by them): what the
+    moved window no longer covers is taken away, the cloud filled back with duplicates and
+    normalised again. The stored cloud holds nothing outside its window, so nothing enters from the
+    far side: the overlap falls as it would, the new ground is missing (a lower bound on the
+    change; the window's half-width is the cloud's own horizontal extent, about 10 m for
+    Oxford's 20 m submaps)."""
+    if shift < 0:
+        raise ValueError(f"window takes a shift >= 0, got {shift}")
+
+    def perturb(points, rng):
+        if shift == 0:
+            return points.copy()
+        a = rng.uniform(0.0, 2.0 * np.pi)
+        xy = points[:, :2].astype(np.float64)
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        offset = shift * np.array([np.cos(a), np.sin(a)])
+        inside = ((xy >= lo + offset) & (xy <= hi + offset)).all(axis=1)
+        return renormalise(refill(points, inside, rng))
 
     return perturb
 
