@@ -42,6 +42,8 @@ def test_robust_curves_of_stored_runs(synthetic_smoke_root, tmp_path, capsys):
     assert float(yaw90["recall_at_1"]) < float(clean["recall_at_1"]) - 10     # the curve moves
     md = (tmp_path / "robustness.md").read_text()
     assert "mRR" in md and "pn_vlad" in md
+    from prbench.numerics import fingerprint                      # the caption names the platform
+    assert ", runs made on cpu x1 thread, torch " in md and f"kernel probe {fingerprint()['probe']})" in md
     assert (tmp_path / "figures" / "robustness.png").read_bytes()[:4] == b"\x89PNG"
     # a second call reads every point back
     stamps = {p: p.stat().st_mtime_ns for p in (run_dir / "robust").rglob("*.json")}

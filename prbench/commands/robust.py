@@ -95,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     from ..robust import Point, resilience, robust_point
     from ..runner import Runner
     from ..store import code_version
+    from ..tables import made_on
 
     methods = METHODS.resolve_list(args.methods)
     sweeps = parse_sweeps(args.perturb or DEFAULT_SWEEPS)
@@ -151,10 +152,12 @@ def run(args: argparse.Namespace) -> int:
                 summary.append([e.method, d, name, augmentation(e), f"{clean['recall_at_1']:.2f}",
                                 "–" if mrr is None else f"{mrr:.1f}"])
     out = store.results_dir
+    made = made_on(store, [(runs[e].run_id, e.protocol) for e in exps])
     caption = (f"*Profile `{prof.name}`, data: {source.describe()}, protocol `{args.protocol}`, training seed "
                f"{args.seed}, perturbation seed {args.perturb_seed}, {'queries and database' if args.both else 'queries'} "
-               f"perturbed, code {code_version()}; [low, high]: 95 % bootstrap interval over the queries; Δ: the "
-               f"paired difference from the clean AR@1 (bold where outside the noise).*")
+               f"perturbed, code {code_version()}{f', runs made on {made}' if made else ''}; [low, high]: 95 % "
+               f"bootstrap interval over the queries; Δ: the paired difference from the clean AR@1 (bold where "
+               f"outside the noise).*")
     body = [[r["method"], r["dataset"], r["perturbation"], f"{r['size']:g}",
              f"{r['recall_at_1']:.2f} [{r['low']:.1f}, {r['high']:.1f}]",
              f"{r['recall_at_1pct']:.2f} [{r['low_1pct']:.1f}, {r['high_1pct']:.1f}]",
