@@ -263,7 +263,6 @@ class _DenseBNReLUMax(torch.autograd.Function):
         mean, invstd, h_mean, cov = stats
         alpha = gamma * invstd
         sign = torch.where(alpha < 0, -1.0, 1.0).to(h.dtype)
-        c_out = weight.shape[0]
         n = h.shape[0] // batch
         ws, bs = weight * sign[:, None], bias * sign
         value, index = max_rows(h.view(batch, n, -1), ws, bs)
