@@ -68,42 +68,55 @@ def random_clouds(n: int, points: int, seed: int, dtype=None):
     return x.clamp_(-1, 1).to(dtype or torch.float32)
 
 
-def _card(method: str, profile: str):
+class _Trainer:
+    """A card's loss, optimiser and batch-norm schedule on ``model``, stepped as the engine's
+    ``train_batch`` steps (the recipe read once)."""
+
+    def __init__(self, card, model):
+        from .train.optim import build_optimizer
+        from .train.recipe import Recipe, build_run_loss
+
+        self.card, self.model = card, model
+        self.recipe = r = Recipe.from_card(card)
+        self.loss_fn, _ = build_run_loss(card)
+        self.optimizer = build_optimizer(r.optimizer, [p for p in model.parameters() if p.requires_grad], r.lr)
+        self.step_count = 0
+
+    @property
+    def batch_size(self) -> int:
+        return self.recipe.queries_per_batch * self.recipe.clouds_per_tuple
+
+    def clouds(self, n: int, seed: int, dtype=None):
+        return random_clouds(n, self.recipe.num_points, seed, dtype)
+
+    def step(self, clouds, device) -> float:
+        from .train.recipe import bn_decay
+        from .train.step import train_step
+
+        r = self.recipe
+        if hasattr(self.model, "set_bn_decay"):
+            self.model.set_bn_decay(bn_decay(r, self.step_count))
+        self.model.train()
+        loss = train_step(self.model, self.loss_fn, clouds.to(device), r.queries_per_batch, r.positives, r.negatives)
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        self.step_count += 1
+        return float(loss)
+
+
+def _trainer(method: str, profile: str, device, dtype=None) -> _Trainer:
+    """The card of ``method`` at ``profile`` and its initial network (seed 0) on ``device``."""
     from .catalog import load_card
-
-    return load_card("methods", method, profile=profile)
-
-
-def _model(card, device, dtype=None):
-    import torch
-
     from .train.checkpoint import initial_model
 
+    card = load_card("methods", method, profile=profile)
     model = initial_model(card, seed=0).to(device)
-    return model.to(dtype) if dtype is not None and dtype != torch.float32 else model
+    return _Trainer(card, model.to(dtype) if dtype is not None else model)
 
 
-def _steps(card, model, device, batches: Sequence, dtype=None) -> list[float]:
-    """Train ``model`` on ``batches`` (clouds on the CPU) with the card's loss, optimiser and
-    batch-norm schedule, as the engine's ``train_batch`` does; the losses."""
-    from .train.optim import build_optimizer
-    from .train.recipe import Recipe, bn_decay, build_run_loss
-    from .train.step import train_step
-
-    r = Recipe.from_card(card)
-    loss_fn, _ = build_run_loss(card)
-    opt = build_optimizer(r.optimizer, [p for p in model.parameters() if p.requires_grad], r.lr)
-    losses = []
-    model.train()
-    for step, clouds in enumerate(batches):
-        if hasattr(model, "set_bn_decay"):
-            model.set_bn_decay(bn_decay(r, step))
-        loss = train_step(model, loss_fn, clouds.to(device=device, dtype=dtype or clouds.dtype),
-                          r.queries_per_batch, r.positives, r.negatives)
-        opt.step()
-        opt.zero_grad(set_to_none=True)
-        losses.append(float(loss))
-    return losses
+def _steps(trainer: _Trainer, device, batches: Sequence) -> list[float]:
+    """``trainer`` stepped on ``batches`` (clouds on the CPU, moved to ``device``): the losses."""
+    return [trainer.step(clouds, device) for clouds in batches]
 
 
 def _sync(device) -> None:
@@ -111,13 +124,6 @@ def _sync(device) -> None:
 
     if device.type == "cuda":
         torch.cuda.synchronize(device)
-
-
-def _batch_size(card) -> int:
-    from .train.recipe import Recipe
-
-    r = Recipe.from_card(card)
-    return r.queries_per_batch * r.clouds_per_tuple
 
 
 def section_machine(device, dry: bool) -> Section:
@@ -140,50 +146,47 @@ def section_steps(device, methods: Sequence[str], profile: str, steps: int) -> S
     import torch
 
     from .embed import eval_mode
-    from .train.recipe import Recipe
 
     cuda = device.type == "cuda"
     s = Section("steps", f"Training step and embedding, {profile} profile",
                 ["method", "clouds/step", "points", "step (ms, median)", "step, nondeterministic kernels (ms)",
                  "peak memory (MiB)", "embedding (clouds/s)"])
 
-    def median_step(card, model, batches) -> float:
+    def median_step(trainer: _Trainer, batches) -> float:
         times = []
         for b in batches:                    # the first is the warm-up
             t0 = time.perf_counter()
-            _steps(card, model, device, [b])
+            trainer.step(b, device)
             _sync(device)
             times.append(time.perf_counter() - t0)
         return statistics.median(times[1:]) * 1e3
 
     for m in methods:
-        card = _card(m, profile)
-        r = Recipe.from_card(card)
-        model = _model(card, device)
-        n = _batch_size(card)
-        batches = [random_clouds(n, r.num_points, seed=i) for i in range(steps + 1)]
+        t = _trainer(m, profile, device)
+        r = t.recipe
+        batches = [t.clouds(t.batch_size, seed=i) for i in range(steps + 1)]
         if cuda:
             torch.cuda.reset_peak_memory_stats(device)
-        step_ms = median_step(card, model, batches)
-        peak = torch.cuda.max_memory_allocated(device) / 2**20 if cuda else float("nan")
+        step_ms = median_step(t, batches)
+        peak = torch.cuda.max_memory_allocated(device) / 2**20 if cuda else None
         fast_ms = "–"
         if cuda and torch.are_deterministic_algorithms_enabled():     # the deterministic mode's cost
             torch.use_deterministic_algorithms(False)
             try:
-                fast_ms = f"{median_step(card, model, batches):.1f}"
+                fast_ms = f"{median_step(t, batches):.1f}"
             finally:
                 torch.use_deterministic_algorithms(True)
-        clouds = random_clouds(r.eval_batch_size, r.num_points, seed=99).to(device)
-        with eval_mode(model):
-            model(clouds)
+        clouds = t.clouds(r.eval_batch_size, seed=99).to(device)
+        with eval_mode(t.model):
+            t.model(clouds)
             _sync(device)
             t0 = time.perf_counter()
-            for _ in range(max(1, steps)):
-                model(clouds)
+            for _ in range(steps):
+                t.model(clouds)
             _sync(device)
-        rate = r.eval_batch_size * max(1, steps) / (time.perf_counter() - t0)
-        s.rows.append([m, n, r.num_points, f"{step_ms:.1f}", fast_ms, "–" if peak != peak else f"{peak:.0f}",
-                       f"{rate:.0f}"])
+        rate = r.eval_batch_size * steps / (time.perf_counter() - t0)
+        s.rows.append([m, t.batch_size, r.num_points, f"{step_ms:.1f}", fast_ms,
+                       "–" if peak is None else f"{peak:.0f}", f"{rate:.0f}"])
     return s
 
 
@@ -196,22 +199,17 @@ def _no_dropout(model) -> None:
 def section_cpu_vs_device(device, methods: Sequence[str], steps: int) -> Section:
     import torch
 
-    s = Section("cpu-vs-device", "CPU against the device: 20 float64 steps from the same weights",
+    s = Section("cpu-vs-device", f"CPU against the device: {steps} float64 steps from the same weights",
                 ["method", "steps", "largest weight difference", "largest loss difference", "verdict"])
     for m in methods:
-        card = _card(m, "smoke")
-        from .train.recipe import Recipe
-
-        r = Recipe.from_card(card)
-        batches = [random_clouds(_batch_size(card), r.num_points, seed=100 + i, dtype=torch.float64)
-                   for i in range(steps)]
-        cpu = _model(card, "cpu", torch.float64)
-        _no_dropout(cpu)
-        dev = copy.deepcopy(cpu).to(device)
-        a = _steps(card, cpu, torch.device("cpu"), batches)
-        b = _steps(card, dev, device, batches)
+        cpu = _trainer(m, "smoke", "cpu", torch.float64)
+        _no_dropout(cpu.model)
+        dev = _Trainer(cpu.card, copy.deepcopy(cpu.model).to(device))
+        batches = [cpu.clouds(cpu.batch_size, seed=100 + i, dtype=torch.float64) for i in range(steps)]
+        a = _steps(cpu, torch.device("cpu"), batches)
+        b = _steps(dev, device, batches)
         diff = max(float((p.detach().cpu() - q.detach()).abs().max()) for p, q in
-                   zip(dev.state_dict().values(), cpu.state_dict().values()) if p.is_floating_point())
+                   zip(dev.model.state_dict().values(), cpu.model.state_dict().values()) if p.is_floating_point())
         ldiff = max(abs(x - y) for x, y in zip(a, b))
         ok = diff <= TRAJECTORY_TOLERANCE and ldiff <= TRAJECTORY_TOLERANCE
         s.rows.append([m, steps, f"{diff:.2e}", f"{ldiff:.2e}", "agree" if ok else "DIFFER"])
@@ -223,22 +221,19 @@ def section_cpu_vs_device(device, methods: Sequence[str], steps: int) -> Section
 def section_repeat(device, methods: Sequence[str], steps: int) -> Section:
     import torch
 
-    from .train.recipe import Recipe, weights_digest
+    from .train.recipe import weights_digest
 
     det = torch.are_deterministic_algorithms_enabled() or device.type == "cpu"
     mode = "the CPU's kernels" if device.type == "cpu" else ("deterministic" if det else "nondeterministic") + " CUDA kernels"
     s = Section("repeat", f"The same {steps} float32 steps twice ({mode})",
                 ["method", "first digest", "second digest", "verdict"])
     for m in methods:
-        card = _card(m, "smoke")
-        r = Recipe.from_card(card)
-        batches = [random_clouds(_batch_size(card), r.num_points, seed=200 + i) for i in range(steps)]
         digests = []
         for _ in range(2):
             torch.manual_seed(0)                 # dropout draws the same on both
-            model = _model(card, device)
-            _steps(card, model, device, batches)
-            digests.append(weights_digest(model))
+            t = _trainer(m, "smoke", device)
+            _steps(t, device, [t.clouds(t.batch_size, seed=200 + i) for i in range(steps)])
+            digests.append(weights_digest(t.model))
         same = digests[0] == digests[1]
         s.rows.append([m, digests[0][:12], digests[1][:12], "bit-identical" if same else "DIFFER"])
         if not same and det:

@@ -44,12 +44,12 @@ def test_a_difference_between_the_cpu_and_the_device_fails_the_check(monkeypatch
 
     real, calls = gpucheck._steps, []
 
-    def drifting(card, model, device, batches, dtype=None):
-        losses = real(card, model, device, batches, dtype)
+    def drifting(trainer, device, batches):
+        losses = real(trainer, device, batches)
         calls.append(device)
         if len(calls) == 2:                              # the "device" side drifts
             with torch.no_grad():
-                next(model.parameters()).add_(1e-3)
+                next(trainer.model.parameters()).add_(1e-3)
         return losses
 
     monkeypatch.setattr(gpucheck, "_steps", drifting)
