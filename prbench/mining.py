@@ -12,13 +12,15 @@ Two miners, registered in :data:`prbench.catalog.MINERS`:
   builds a KD-tree over them per query; :func:`hard_negatives` takes the same neighbours from one
   distance pass and a sort, on the device the cache lives on); the remaining slots filled with
   random negatives not in the hard set. Before the cache exists the negatives are random.
-
-The nearest ``hard`` are the KD-tree's exactly: squared Euclidean distances summed from the
-float64 differences (the KD-tree's own arithmetic, not the ``|a|² + |b|² − 2a·b`` expansion, whose
-cancellation reorders near neighbours), ties to the earlier candidate
-(``tests/test_mining.py`` against sklearn's ``KDTree`` on random caches; 56-68 ms of KD-tree per
-query at the paper's 4,000 × 256 against a few ms, ``tests/benchmarks/test_bench_mining.py``).
 * ``none`` — random negatives throughout.
+
+The nearest ``hard`` are the KD-tree's rows: squared Euclidean distances summed from the float64
+differences (the KD-tree's arithmetic up to the order of the float64 sum, not the
+``|a|² + |b|² − 2a·b`` expansion, whose cancellation reorders near neighbours in float32), ties
+to the earlier candidate
+(``tests/test_mining.py`` against sklearn's ``KDTree`` on random caches and on near neighbours;
+at the paper's 4,000 × 256, 2.7 ms a query against the KD-tree's 309 ms on random descriptors,
+``tests/benchmarks/test_bench_mining.py``).
 
 A miner holds state (the cache) that a checkpoint saves, so a resumed run mines what an
 uninterrupted one would.
@@ -59,8 +61,7 @@ def nearest_rows(cache, rows: np.ndarray, query, k: int) -> np.ndarray:
 
     c = cache if isinstance(cache, torch.Tensor) else torch.from_numpy(np.asarray(cache))
     idx = torch.from_numpy(np.asarray(rows, dtype=np.int64)).to(c.device)
-    q = torch.as_tensor(np.asarray(query) if not isinstance(query, torch.Tensor) else query)
-    q = q.to(device=c.device, dtype=torch.float64).reshape(1, -1)
+    q = torch.as_tensor(query).to(device=c.device, dtype=torch.float64).reshape(1, -1)
     d2 = (c.index_select(0, idx).to(torch.float64) - q).square_().sum(1)
     return torch.sort(d2, stable=True).indices[:k].cpu().numpy()
 

@@ -286,8 +286,8 @@ class Registry:
 
 
 def _caller_module() -> str:
-    # frames walked by hand: inspect.stack() reads every frame's source lines (0.7 s of each
-    # process's start-up, registering from deep import stacks)
+    # frames walked by hand: inspect.stack() reads every frame's source lines (0.73 s of a process
+    # that imports the models, losses, miners and plugins from a deep stack)
     frame = sys._getframe(2)
     for _ in range(4):
         if frame is None:

@@ -93,7 +93,7 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, chunk: int | No
     64 MB in float32: 341 rows for 12 clouds of 4096 points). ``sdpa``: torch's
     ``scaled_dot_product_attention`` instead (default: on CUDA; float32 and float64 alike).
     """
-    if sdpa if sdpa is not None else q.is_cuda:
+    if q.is_cuda if sdpa is None else sdpa:
         return F.scaled_dot_product_attention(q, k, v, scale=1.0)
     b, n = k.shape[0], k.shape[1]
     if chunk is None:
