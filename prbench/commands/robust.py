@@ -29,15 +29,23 @@ examples:
   prbench robust --methods soe --weights soe=soe.safetensors --data-root /data/benchmark_datasets --profile paper
 """
 
-#: what a perturbation's size is, for the figure's axes (a plugin's: "size")
-SIZE_LABELS = {"yaw": "yaw (degrees)", "yaw_uniform": "yaw range (± degrees)", "jitter": "σ (stored units)",
-               "dropout": "fraction dropped", "density": "points kept", "sector": "sector (degrees)",
-               "block": "block side (stored units)", "window": "window shift (stored units)",
-               "outliers": "outliers (points)"}
-
 #: the sweeps of a call without --perturb
 DEFAULT_SWEEPS = ("yaw=0,15,30,45,60,75,90,105,120,135,150,165,180", "dropout=0,0.25,0.5,0.75",
                   "jitter=0,0.001,0.0025,0.005", "sector=0,30,60,90")
+
+
+def size_label(name: str) -> str:
+    """What a perturbation's size is, for the figure's axis: the name of its factory's first
+    parameter (``yaw``: degrees, ``window``: shift; a plugin's too)."""
+    import inspect
+
+    from ..catalog import PERTURBATIONS
+
+    try:
+        first = next(iter(inspect.signature(PERTURBATIONS.get(name)).parameters))
+    except (StopIteration, TypeError, ValueError):
+        return "size"
+    return first.replace("_", " ")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -214,7 +222,7 @@ def _figure(curves: list[dict], path, title: str) -> None:
     g.set_axis_labels("size", "AR@1 (%)")
     g.set_titles("{row_name}: {col_name}")          # the default's "dataset = ... | perturbation = ..." overlap
     for (dataset, pert), ax in g.axes_dict.items():
-        ax.set_xlabel(SIZE_LABELS.get(pert, "size"))
+        ax.set_xlabel(size_label(pert))
     g.figure.suptitle(title, y=1.03, fontsize=9)
     atomic_save(path, lambda f: g.figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
     plt.close(g.figure)
