@@ -63,9 +63,9 @@ def configure(device) -> dict:
     import torch
 
     dev = torch.device(device)
+    det = deterministic_requested()     # a bad value is named on any device, not first on a GPU
     if dev.type != "cuda":
         return {}
-    det = deterministic_requested()
     if det and os.environ.get(WORKSPACE_ENV) not in DETERMINISTIC_WORKSPACES:
         from .errors import PrbenchError
 

@@ -82,6 +82,12 @@ def test_a_deterministic_run_needs_the_workspace_and_a_bad_switch_is_named(two_g
         cuda_mode.configure("cuda")
 
 
+def test_a_bad_switch_is_named_on_the_cpu_too(monkeypatch):
+    monkeypatch.setenv(cuda_mode.ENV, "maybe")
+    with pytest.raises(PrbenchError, match="is not a switch"):
+        cuda_mode.configure("cpu")
+
+
 def test_a_cpu_run_records_a_matmul_precision_only_off_the_default(torch_flags):
     assert cuda_mode.configure("cpu") == {} and not torch.are_deterministic_algorithms_enabled()
     plain = execution("cpu", threads=1)
