@@ -1,6 +1,7 @@
 """The GPU check (``prbench gpu-check``): what prbench's GPU path costs and whether it computes what
 the CPU does, in one Markdown report, ready for the first GPU at hand (from a checkout, nothing
-installed: ``PYTHONPATH=. python -m prbench.cli gpu-check``; estimated at 5-10 minutes on one GPU, not yet timed on one).
+installed: ``PYTHONPATH=. python -m prbench.cli gpu-check``; estimated at 5-10 minutes on one GPU,
+not yet timed on one).
 
 Sections, each timed, each a table of the report:
 
